@@ -1,0 +1,326 @@
+//! Simulated scans: a scene, a hand-held sweep, the sensor, written as a bundle with its
+//! truth and noise-free phase outputs.
+//!
+//! Every random draw comes from the seed through labelled streams ([`SeededRng`]), and each
+//! frame has its own stream, so the same configuration writes the same bytes however many
+//! threads render it.
+
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+
+use crate::bundle::{BundleError, BundleWriter, Encoding, FrameData, Result, npy};
+use crate::frame::{PhaseFrame, TapFrame};
+use crate::pose::Pose;
+use crate::render::{Phenomena, Renderer};
+use crate::scene::{Scene, SceneConfig};
+use crate::seeded_rng::SeededRng;
+use crate::sensor::{SensorModel, SensorSpec, SignalImage};
+use crate::trajectory::{self, SweepConfig, TrackingNoise, TrajectoryFrame};
+use crate::truth::{TRUTH_FORMAT, Truth, TruthPose};
+
+/// Everything that defines a simulated scan.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct SimulationConfig {
+    /// The scene.
+    pub scene: SceneConfig,
+    /// The seed of every random draw.
+    pub seed: u64,
+    /// Number of frames.
+    pub frames: usize,
+    /// Frame encoding.
+    pub encoding: Encoding,
+    /// Whether the manifest carries (noisy, tracked) poses.
+    pub write_poses: bool,
+    /// Whether noise-free phase outputs are written beside the truth.
+    pub write_noise_free: bool,
+    /// The sensor.
+    pub sensor: SensorSpec,
+    /// How it digitises light.
+    pub sensor_model: SensorModel,
+    /// What the light model includes.
+    pub phenomena: Phenomena,
+    /// The sweep (by default the phone or TV sweep of the preset).
+    pub sweep: Option<SweepConfig>,
+    /// Tracking noise of written poses.
+    pub tracking: TrackingNoise,
+    /// Optional free text for the manifest.
+    pub scan_id: Option<String>,
+}
+
+impl Default for SimulationConfig {
+    fn default() -> Self {
+        Self {
+            scene: SceneConfig::default(),
+            seed: 0,
+            frames: 120,
+            encoding: Encoding::Taps4U16Png,
+            write_poses: true,
+            write_noise_free: true,
+            sensor: SensorSpec::nimbus_3d(),
+            sensor_model: SensorModel::default(),
+            phenomena: Phenomena::default(),
+            sweep: None,
+            tracking: TrackingNoise::default(),
+            scan_id: None,
+        }
+    }
+}
+
+/// What writing a scan took.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct SimulationReport {
+    /// Frames written.
+    pub frames: usize,
+    /// Wall time, seconds.
+    pub seconds: f64,
+    /// Bytes of frame files written (the bundle, not the noise-free truth).
+    pub bundle_bytes: u64,
+    /// Share of pixels with a saturated tap, over all frames.
+    pub saturated_share: f64,
+    /// Where the bundle is.
+    pub bundle: PathBuf,
+    /// Where the truth is.
+    pub truth: PathBuf,
+}
+
+/// A configured simulation: the scene and trajectory are fixed at construction.
+#[derive(Debug, Clone)]
+pub struct Simulator {
+    config: SimulationConfig,
+    scene: Scene,
+    trajectory: Vec<TrajectoryFrame>,
+    tracked: Vec<Pose>,
+}
+
+/// The truth file that goes with a bundle at `out`: `<stem>.truth.json` beside it.
+pub fn default_truth_path(out: &Path) -> PathBuf {
+    let stem = bundle_stem(out);
+    out.parent()
+        .unwrap_or(Path::new(""))
+        .join(format!("{stem}.truth.json"))
+}
+
+fn bundle_stem(out: &Path) -> String {
+    let name = out
+        .file_name()
+        .map(|n| n.to_string_lossy().to_string())
+        .unwrap_or_else(|| "scan".into());
+    name.strip_suffix(".tar").unwrap_or(&name).to_string()
+}
+
+impl Simulator {
+    /// Builds the scene and the trajectory of `config`.
+    pub fn new(config: SimulationConfig) -> Self {
+        let scene = Scene::build(&config.scene, config.seed);
+        let sweep = config.sweep.clone().unwrap_or_else(|| {
+            if config.scene.preset.is_tv() {
+                SweepConfig::tv()
+            } else {
+                SweepConfig::phone()
+            }
+        });
+        let trajectory = trajectory::sweep(&sweep, config.frames, config.seed);
+        let tracked = trajectory::tracked_poses(&trajectory, &config.tracking, config.seed);
+        Self {
+            config,
+            scene,
+            trajectory,
+            tracked,
+        }
+    }
+
+    /// The configuration.
+    pub fn config(&self) -> &SimulationConfig {
+        &self.config
+    }
+
+    /// The scene.
+    pub fn scene(&self) -> &Scene {
+        &self.scene
+    }
+
+    /// The exact trajectory.
+    pub fn trajectory(&self) -> &[TrajectoryFrame] {
+        &self.trajectory
+    }
+
+    /// The poses the manifest carries (tracked, noisy).
+    pub fn tracked_poses(&self) -> &[Pose] {
+        &self.tracked
+    }
+
+    /// The sensor as the manifest describes it (HDR widens the ADC range).
+    pub fn written_sensor(&self) -> SensorSpec {
+        let mut spec = self.config.sensor.clone();
+        spec.adc_bits = self
+            .config
+            .sensor_model
+            .output_adc_bits(&self.config.sensor);
+        spec
+    }
+
+    fn renderer(&self) -> Renderer<'_> {
+        Renderer {
+            phenomena: self.config.phenomena,
+            ..Renderer::new(&self.scene, &self.config.sensor, &self.config.sensor_model)
+        }
+    }
+
+    /// The light reaching the sensor from `pose` at `time_s`.
+    pub fn render_signal(&self, pose: &Pose, time_s: f64) -> SignalImage {
+        self.renderer().render(pose, time_s)
+    }
+
+    /// The noise-free phase outputs from any pose and time.
+    pub fn render_noise_free(&self, pose: &Pose, time_s: f64) -> PhaseFrame {
+        let signal = self.render_signal(pose, time_s);
+        self.noise_free_of(&signal)
+    }
+
+    fn noise_free_of(&self, signal: &SignalImage) -> PhaseFrame {
+        let full = f32::from(self.written_sensor().full_scale_counts());
+        self.config
+            .sensor_model
+            .expose_expected(signal, &self.config.sensor)
+            .phase_frame(full)
+    }
+
+    fn noisy_of(&self, signal: &SignalImage, k: usize) -> TapFrame {
+        let mut rng = SeededRng::new(self.config.seed, &[k as u64, 0xF4A3E]);
+        self.config
+            .sensor_model
+            .expose(signal, &self.config.sensor, &mut rng)
+    }
+
+    /// Frame `k` as the sensor records it, with noise.
+    pub fn noisy_frame(&self, k: usize) -> TapFrame {
+        let f = &self.trajectory[k];
+        self.noisy_of(&self.render_signal(&f.pose, f.time_s), k)
+    }
+
+    /// The truth of this scan.
+    pub fn truth(&self, noise_free: Option<String>) -> Truth {
+        let c = &self.config;
+        Truth {
+            format: TRUTH_FORMAT.into(),
+            screen: self.scene.truth_screen(),
+            cameras: self.scene.truth_cameras(),
+            conditions: serde_json::json!({
+                "preset": c.scene.preset.name(),
+                "wall": c.scene.wall.name(),
+                "ambient_lux": c.scene.ambient_lux,
+                "protector": c.scene.protector.map(|p| p.name()).unwrap_or_else(|| "none".into()),
+                "content": c.scene.content.name(),
+                "seed": c.seed,
+                "frames": c.frames,
+                "encoding": c.encoding.name(),
+                "poses_written": c.write_poses,
+                "hdr": c.sensor_model.hdr.is_some(),
+                "wall_distance_m": self.scene.wall_distance_m,
+            }),
+            noise_free,
+            true_poses: self
+                .trajectory
+                .iter()
+                .enumerate()
+                .map(|(k, f)| TruthPose {
+                    index: k as u64,
+                    pose: f.pose,
+                })
+                .collect(),
+            translucent_regions: self.scene.truth_regions(),
+        }
+    }
+
+    /// Writes the bundle at `out` (directory or `.tar`), the truth at `truth_path` (default
+    /// [`default_truth_path`]) and, if configured, the noise-free outputs beside the truth.
+    /// `progress` is called once per frame written, from any thread.
+    pub fn write(
+        &self,
+        out: &Path,
+        truth_path: Option<&Path>,
+        progress: &(dyn Fn() + Sync),
+    ) -> Result<SimulationReport> {
+        let start = Instant::now();
+        let truth_path = truth_path
+            .map(Path::to_path_buf)
+            .unwrap_or_else(|| default_truth_path(out));
+        let spec = self.written_sensor();
+        let writer = BundleWriter::create(
+            out,
+            spec.clone(),
+            self.config.encoding,
+            self.config.scan_id.clone(),
+        )?;
+        let noise_free_name = format!("{}.noise_free", bundle_stem(out));
+        let truth_dir = truth_path.parent().unwrap_or(Path::new("")).to_path_buf();
+        let noise_free_dir = truth_dir.join(&noise_free_name);
+        if self.config.write_noise_free {
+            std::fs::create_dir_all(&noise_free_dir)
+                .map_err(|e| BundleError::io(noise_free_dir.display().to_string(), e))?;
+        }
+        let results: Vec<Result<(crate::bundle::FrameEntry, u64, usize)>> =
+            (0..self.trajectory.len())
+                .into_par_iter()
+                .map(|k| {
+                    let f = &self.trajectory[k];
+                    let signal = self.render_signal(&f.pose, f.time_s);
+                    let taps = self.noisy_of(&signal, k);
+                    let saturated = taps
+                        .taps
+                        .iter()
+                        .filter(|t| t.iter().any(|&h| h >= taps.full_scale))
+                        .count();
+                    let pose = self.config.write_poses.then(|| self.tracked[k]);
+                    let bytes = crate::bundle::encoding::encode(
+                        self.config.encoding,
+                        &FrameData::Taps(taps),
+                        &spec,
+                    )?;
+                    let entry = writer.write_encoded(k as u64, f.time_s, pose, &bytes)?;
+                    if self.config.write_noise_free {
+                        let clean = self.noise_free_of(&signal);
+                        let mut data = Vec::with_capacity(clean.len() * 3);
+                        for i in 0..clean.len() {
+                            data.extend_from_slice(&[clean.p1[i], clean.p2[i], clean.amplitude[i]]);
+                        }
+                        let npy_bytes =
+                            npy::write_f32(&[spec.height as usize, spec.width as usize, 3], &data);
+                        let path = noise_free_dir.join(format!("{k:06}.npy"));
+                        std::fs::write(&path, npy_bytes)
+                            .map_err(|e| BundleError::io(path.display().to_string(), e))?;
+                    }
+                    progress();
+                    Ok((entry, bytes.len() as u64, saturated))
+                })
+                .collect();
+        let mut entries = Vec::with_capacity(results.len());
+        let mut bundle_bytes = 0;
+        let mut saturated = 0;
+        for r in results {
+            let (entry, bytes, sat) = r?;
+            entries.push(entry);
+            bundle_bytes += bytes;
+            saturated += sat;
+        }
+        writer.finish(entries)?;
+        let noise_free = self
+            .config
+            .write_noise_free
+            .then(|| format!("{noise_free_name}/"));
+        self.truth(noise_free).write(&truth_path)?;
+        let pixels = (self.trajectory.len() * spec.pixel_count()).max(1);
+        Ok(SimulationReport {
+            frames: self.trajectory.len(),
+            seconds: start.elapsed().as_secs_f64(),
+            bundle_bytes,
+            saturated_share: saturated as f64 / pixels as f64,
+            bundle: out.to_path_buf(),
+            truth: truth_path,
+        })
+    }
+}

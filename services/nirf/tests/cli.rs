@@ -1,0 +1,198 @@
+//! The `nirf` binary as people run it: simulate, inspect, and clear errors for bad input.
+
+use std::path::Path;
+use std::process::{Command, Output};
+
+fn nirf(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_nirf"))
+        .args(args)
+        .env("RUST_LOG", "warn")
+        .output()
+        .expect("nirf runs")
+}
+
+fn text(o: &Output) -> String {
+    format!(
+        "{}{}",
+        String::from_utf8_lossy(&o.stdout),
+        String::from_utf8_lossy(&o.stderr)
+    )
+}
+
+fn png_size(path: &Path) -> (u32, u32) {
+    let bytes = std::fs::read(path).expect("preview exists");
+    let decoder = png::Decoder::new(std::io::Cursor::new(bytes));
+    let reader = decoder.read_info().expect("a PNG");
+    (reader.info().width, reader.info().height)
+}
+
+#[test]
+fn simulate_then_inspect_a_scan() {
+    let dir = tempfile::tempdir().expect("tmp");
+    let scan = dir.path().join("scan");
+    let s = scan.to_str().expect("utf-8");
+    let out = nirf(&[
+        "simulate",
+        "--preset",
+        "axon40",
+        "--wall",
+        "cement",
+        "--ambient-lux",
+        "550",
+        "--protector",
+        "privacy-glass",
+        "--content",
+        "video",
+        "--cameras",
+        "1",
+        "--seed",
+        "7",
+        "--frames",
+        "6",
+        "--out",
+        s,
+        "--json",
+    ]);
+    assert!(out.status.success(), "{}", text(&out));
+    let report: serde_json::Value = serde_json::from_slice(&out.stdout).expect("JSON report");
+    assert_eq!(report["frames"], 6);
+    let truth: serde_json::Value = serde_json::from_slice(
+        &std::fs::read(dir.path().join("scan.truth.json")).expect("truth beside the bundle"),
+    )
+    .expect("json");
+    assert_eq!(truth["format"], "nirf-truth/1");
+    assert_eq!(truth["conditions"]["protector"], "privacy-glass");
+    assert_eq!(truth["cameras"].as_array().expect("list").len(), 1);
+    assert!(dir.path().join("scan.noise_free/000005.npy").is_file());
+
+    let previews = dir.path().join("prev");
+    let out = nirf(&[
+        "inspect",
+        s,
+        "--frame",
+        "3",
+        "--out",
+        previews.to_str().expect("utf-8"),
+        "--json",
+    ]);
+    assert!(out.status.success(), "{}", text(&out));
+    let summary: serde_json::Value = serde_json::from_slice(&out.stdout).expect("JSON summary");
+    assert_eq!(summary["frames"], 6);
+    assert_eq!(summary["poses"], true);
+    assert_eq!(summary["sensor"]["width"], 352);
+    let share = summary["saturated_share"]
+        .as_f64()
+        .expect("raw taps show saturation");
+    assert!((0.0..0.2).contains(&share), "{share}");
+    assert!(summary["frame_distance_median_m"].as_f64().expect("number") > 0.3);
+    for name in ["amplitude", "p1", "p2", "p1_minus_p2"] {
+        assert_eq!(
+            png_size(&previews.join(format!("frame0003_{name}.png"))),
+            (704, 572),
+            "{name}"
+        );
+    }
+    assert!(png_size(&previews.join("frame0003_overview.png")).0 > 704);
+
+    // The text summary names what people look for.
+    let out = nirf(&["inspect", s]);
+    let t = text(&out);
+    for part in [
+        "pieye-nimbus-3d 352x286",
+        "frames     6",
+        "saturation",
+        "poses",
+    ] {
+        assert!(t.contains(part), "{part:?} missing from:\n{t}");
+    }
+}
+
+#[test]
+fn a_tar_bundle_without_poses_is_written_and_read() {
+    let dir = tempfile::tempdir().expect("tmp");
+    let tar = dir.path().join("scan.tar");
+    let out = nirf(&[
+        "simulate",
+        "--preset",
+        "tv65",
+        "--field-study-camera",
+        "5",
+        "--frames",
+        "2",
+        "--no-poses",
+        "--encoding",
+        "depth_amplitude_u16_png",
+        "--out",
+        tar.to_str().expect("utf-8"),
+    ]);
+    assert!(out.status.success(), "{}", text(&out));
+    assert!(dir.path().join("scan.truth.json").is_file());
+    let out = nirf(&["inspect", tar.to_str().expect("utf-8"), "--json"]);
+    assert!(out.status.success(), "{}", text(&out));
+    let summary: serde_json::Value = serde_json::from_slice(&out.stdout).expect("JSON");
+    assert_eq!(summary["poses"], false);
+    assert_eq!(summary["encoding"], "depth_amplitude_u16_png");
+}
+
+#[test]
+fn bad_arguments_and_bundles_are_named() {
+    let dir = tempfile::tempdir().expect("tmp");
+    let out_dir = dir.path().join("x");
+    let o = out_dir.to_str().expect("utf-8");
+    for (args, expect) in [
+        (
+            vec!["simulate", "--preset", "iphone", "--out", o],
+            "--preset iphone",
+        ),
+        (
+            vec!["simulate", "--wall", "marble", "--out", o],
+            "--wall marble",
+        ),
+        (
+            vec!["simulate", "--protector", "privacy", "--out", o],
+            "KIND-MATERIAL",
+        ),
+        (
+            vec!["simulate", "--camera", "2,0.5", "--out", o],
+            "u and v must lie in 0..1",
+        ),
+        (
+            vec!["simulate", "--field-study-camera", "19", "--out", o],
+            "expected 1..=18",
+        ),
+        (
+            vec!["simulate", "--frames", "0", "--out", o],
+            "at least one frame",
+        ),
+    ] {
+        let out = nirf(&args);
+        assert!(!out.status.success(), "{args:?} was accepted");
+        assert!(text(&out).contains(expect), "{args:?}: {}", text(&out));
+    }
+    let scan = dir.path().join("scan");
+    let s = scan.to_str().expect("utf-8");
+    assert!(
+        nirf(&["simulate", "--frames", "2", "--out", s, "--no-noise-free"])
+            .status
+            .success()
+    );
+    let out = nirf(&["inspect", s, "--frame", "9"]);
+    assert!(
+        text(&out).contains("--frame 9: the bundle has 2 frames"),
+        "{}",
+        text(&out)
+    );
+    std::fs::write(scan.join("frames/000001.png"), b"not a png").expect("write");
+    let out = nirf(&["inspect", s, "--frame", "1"]);
+    assert!(!out.status.success());
+    assert!(
+        text(&out).contains("frames/000001.png: frames[1]: not a readable PNG"),
+        "{}",
+        text(&out)
+    );
+    let out = nirf(&[
+        "inspect",
+        dir.path().join("nowhere").to_str().expect("utf-8"),
+    ]);
+    assert!(text(&out).contains("nowhere"), "{}", text(&out));
+}
