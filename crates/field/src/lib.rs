@@ -1,0 +1,26 @@
+//! The Neural Infrared Reflectance Field (paper, section 4): a field over the slab around a
+//! screen, trained on ToF phase outputs through the phase rendering equation, from which the
+//! phase outputs of any pose and time can be rendered and along whose rays opacity,
+//! transmittance and reflectance can be read.
+//!
+//! It knows nothing of services: it reads bundles through `nirf-tof` and computes with burn
+//! (the `flex` CPU backend; `cuda` and `wgpu` behind this crate's features).
+//!
+//! Layout:
+//! - [`slab`]: the box around the screen that the field covers, and pixel rays;
+//! - [`model`]: the field (voxel features, reflectance MLPs, per-frame time codes);
+//! - [`render`]: rays through the field composited into phase outputs;
+//! - [`training`]: the loss and the optimiser loop;
+//! - [`query`]: the field along any ray, for the detector;
+//! - [`error`]: the errors, [`FieldError`].
+
+pub mod error;
+pub mod model;
+pub mod query;
+pub mod render;
+pub mod slab;
+pub mod training;
+
+pub use error::{FieldError, Result};
+pub use model::{FieldConfig, NirfField};
+pub use slab::ScreenSlab;

@@ -1,0 +1,188 @@
+//! The field: a voxel grid of features over the slab, decoded by small MLPs into opacity and
+//! reflectance, with a per-frame time code blending a static and a time-dependent part
+//! (paper, section 4.4).
+//!
+//! Channel 0 of the grid is raw opacity (so the density grid can be exported as it is); the
+//! other channels, with the view direction's encoding, feed the reflectance MLPs.
+
+use burn::module::{Module, Param};
+use burn::nn::{Linear, LinearConfig};
+use burn::prelude::*;
+use burn::tensor::{TensorData, activation};
+use nirf_tof::seeded_rng::SeededRng;
+use serde::{Deserialize, Serialize};
+
+/// The field's shape.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct FieldConfig {
+    /// Grid cells along local x, y, z (each at least 2).
+    pub grid: [usize; 3],
+    /// Features per cell; channel 0 is raw opacity.
+    pub features: usize,
+    /// Hidden width of the MLPs.
+    pub hidden: usize,
+    /// Length of each frame's time code.
+    pub time_code: usize,
+    /// Octaves of the sine encoding of the view direction's slopes.
+    pub dir_octaves: usize,
+    /// Frames (one time code each).
+    pub frames: usize,
+    /// Initial raw opacity of empty space (softplus of it, times the opacity scale, is the
+    /// starting density).
+    pub empty_raw_opacity: f32,
+    /// The screen surface the field starts from, if known (it is: the slab is fitted to it).
+    pub surface: Option<SurfacePrior>,
+}
+
+/// A partially opaque sheet the density grid starts with: the screen's surface found in the
+/// data. Without it a textureless screen has no preferred depth (every view sees the same
+/// image whatever the opacity's profile along z, and 1 cm moves the phase by only 0.005 rad).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct SurfacePrior {
+    /// The sheet's position as a fractional grid index along z.
+    pub z_index: f64,
+    /// Raw opacity at the sheet's cells.
+    pub raw_opacity: f32,
+}
+
+impl FieldConfig {
+    /// Cells in the grid.
+    pub fn cells(&self) -> usize {
+        self.grid.iter().product()
+    }
+
+    /// Length of the view-direction encoding: the direction itself, then `sin` and `cos` of
+    /// each slope at each octave.
+    pub fn dir_encoding_len(&self) -> usize {
+        3 + 4 * self.dir_octaves
+    }
+
+    /// The direction encoding of a unit local-frame direction `d` (pointing from the sensor
+    /// into the scene). Slopes are those of `-d` against the screen normal, as the specular
+    /// lobes of the screen are shaped in them.
+    pub fn encode_dir(&self, d: [f32; 3], out: &mut Vec<f32>) {
+        out.extend_from_slice(&d);
+        let cz = d[2].abs().max(0.05);
+        let (ax, ay) = (-d[0] / cz, -d[1] / cz);
+        for k in 0..self.dir_octaves {
+            let f = std::f32::consts::PI * (1u32 << k) as f32;
+            out.extend_from_slice(&[
+                (f * ax).sin(),
+                (f * ax).cos(),
+                (f * ay).sin(),
+                (f * ay).cos(),
+            ]);
+        }
+    }
+
+    /// Builds a field with small random weights drawn from `seed` (the grid and time codes
+    /// from our generator, the MLPs from the device's generator seeded with it).
+    pub fn init(&self, device: &Device, seed: u64) -> NirfField {
+        device.seed(seed);
+        let c = self.features;
+        let e = self.dir_encoding_len();
+        let mut rng = SeededRng::new(seed, &[0xF1E1D]);
+        // Start nearly transparent, with the surface's sheet if known, and small feature noise.
+        let cells = self.cells();
+        let [nx, ny, _] = self.grid;
+        let mut grid = Vec::with_capacity(cells * c);
+        for cell in 0..cells {
+            let z = (cell / (nx * ny)) as f64;
+            let raw = match self.surface {
+                Some(s) if (z - s.z_index).abs() < 0.5 => s.raw_opacity,
+                _ => self.empty_raw_opacity,
+            };
+            grid.push(raw + 0.05 * rng.normal() as f32);
+            for _ in 1..c {
+                grid.push(0.05 * rng.normal() as f32);
+            }
+        }
+        let frames = self.frames.max(1);
+        let codes: Vec<f32> = (0..frames * self.time_code)
+            .map(|_| 0.1 * rng.normal() as f32)
+            .collect();
+        NirfField {
+            grid: Param::from_tensor(Tensor::from_data(TensorData::new(grid, [cells, c]), device)),
+            time_codes: Param::from_tensor(Tensor::from_data(
+                TensorData::new(codes, [frames, self.time_code]),
+                device,
+            )),
+            log_scale: Param::from_tensor(Tensor::zeros([1], device)),
+            static_hidden: LinearConfig::new(c - 1 + e, self.hidden).init(device),
+            static_out: LinearConfig::new(self.hidden, 1).init(device),
+            dyn_hidden: LinearConfig::new(c - 1 + e + self.time_code, self.hidden).init(device),
+            dyn_out: LinearConfig::new(self.hidden, 2).init(device),
+        }
+    }
+}
+
+/// The trainable field.
+#[derive(Module, Debug)]
+pub struct NirfField {
+    /// Cell features, `[cells, features]`, cells in x-fastest order.
+    pub grid: Param<Tensor<2>>,
+    /// Per-frame time codes, `[frames, time_code]`.
+    pub time_codes: Param<Tensor<2>>,
+    /// Log of the global return scale (illumination over gain, in training units), `[1]`.
+    pub log_scale: Param<Tensor<1>>,
+    /// Static reflectance MLP, first layer.
+    pub static_hidden: Linear,
+    /// Static reflectance MLP, output (reflectance).
+    pub static_out: Linear,
+    /// Time-dependent MLP, first layer.
+    pub dyn_hidden: Linear,
+    /// Time-dependent MLP, output (reflectance, blend weight).
+    pub dyn_out: Linear,
+}
+
+/// What the field says at a set of samples.
+#[derive(Debug, Clone)]
+pub struct SampleOutputs {
+    /// Opacity, 1/m, `[n]`.
+    pub sigma: Tensor<1>,
+    /// Reflectance `L_r`, `[n]`.
+    pub reflectance: Tensor<1>,
+    /// Weight of the time-dependent part in `[0, 1]`, `[n]`.
+    pub blend: Tensor<1>,
+}
+
+impl NirfField {
+    /// Decodes interpolated features.
+    ///
+    /// - `features`: `[n, features]`, channel 0 raw opacity;
+    /// - `dirs`: `[n, dir_encoding_len]`;
+    /// - `codes`: `[n, time_code]`;
+    /// - `sigma_scale`: opacity of raw value `softplus(x) = 1`, 1/m.
+    pub fn decode(
+        &self,
+        features: Tensor<2>,
+        dirs: Tensor<2>,
+        codes: Tensor<2>,
+        sigma_scale: f64,
+    ) -> SampleOutputs {
+        let [n, c] = features.dims();
+        let sigma = activation::softplus(features.clone().slice([0..n, 0..1]), 1.0)
+            .mul_scalar(sigma_scale)
+            .reshape([n]);
+        let rest = features.slice([0..n, 1..c]);
+        let x_static = Tensor::cat(vec![rest.clone(), dirs.clone()], 1);
+        let l_static = activation::softplus(
+            self.static_out
+                .forward(activation::relu(self.static_hidden.forward(x_static))),
+            1.0,
+        )
+        .reshape([n]);
+        let x_dyn = Tensor::cat(vec![rest, dirs, codes], 1);
+        let out = self
+            .dyn_out
+            .forward(activation::relu(self.dyn_hidden.forward(x_dyn)));
+        let l_dyn = activation::softplus(out.clone().slice([0..n, 0..1]), 1.0).reshape([n]);
+        let blend = activation::sigmoid(out.slice([0..n, 1..2])).reshape([n]);
+        let reflectance = l_static.clone() + (l_dyn - l_static) * blend.clone();
+        SampleOutputs {
+            sigma,
+            reflectance,
+            blend,
+        }
+    }
+}

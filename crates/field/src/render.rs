@@ -1,0 +1,235 @@
+//! Phase rendering (paper, equation 3): rays through the field, composited into phase
+//! outputs.
+//!
+//! For samples `s_k` along a ray from the sensor, with spacing `delta`:
+//! `alpha_k = 1 - exp(-sigma_k delta)`, one-way transmittance
+//! `T_k = exp(-sum_{j<k} sigma_j delta)`, and the phasor
+//! `P = scale * sum_k T_k^2 alpha_k L_k / s_k^2 * exp(i 4 pi f s_k / c)`:
+//! light from the collocated source crosses the medium twice (`T^2`), falls as the inverse
+//! square of the distance, and returns in the direction it came from (retro-reflection), its
+//! round-trip path `2 s_k` setting the phase. `P1 = Re P`, `P2 = Im P`.
+
+use burn::prelude::*;
+use burn::tensor::TensorData;
+use nirf_tof::phasor::SPEED_OF_LIGHT_M_S;
+use nirf_tof::seeded_rng::SeededRng;
+
+use crate::model::{FieldConfig, NirfField};
+
+/// Rays in the slab's local frame, with where they cross the slab.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct RayBatch {
+    /// Origins, `[rays * 3]`.
+    pub origins: Vec<f32>,
+    /// Unit directions, `[rays * 3]`.
+    pub dirs: Vec<f32>,
+    /// Entry distance into the slab, metres, `[rays]`.
+    pub t_near: Vec<f32>,
+    /// Exit distance, metres, `[rays]`.
+    pub t_far: Vec<f32>,
+    /// The frame (time code) of each ray, `[rays]`.
+    pub frame: Vec<i64>,
+}
+
+impl RayBatch {
+    /// Number of rays.
+    pub fn len(&self) -> usize {
+        self.t_near.len()
+    }
+
+    /// Whether there are no rays.
+    pub fn is_empty(&self) -> bool {
+        self.t_near.is_empty()
+    }
+
+    /// Appends one ray.
+    pub fn push(&mut self, origin: [f32; 3], dir: [f32; 3], t_near: f32, t_far: f32, frame: i64) {
+        self.origins.extend_from_slice(&origin);
+        self.dirs.extend_from_slice(&dir);
+        self.t_near.push(t_near);
+        self.t_far.push(t_far);
+        self.frame.push(frame);
+    }
+
+    /// The rays at `indices`.
+    pub fn select(&self, indices: &[usize]) -> RayBatch {
+        let mut out = RayBatch::default();
+        for &i in indices {
+            out.push(
+                [
+                    self.origins[3 * i],
+                    self.origins[3 * i + 1],
+                    self.origins[3 * i + 2],
+                ],
+                [self.dirs[3 * i], self.dirs[3 * i + 1], self.dirs[3 * i + 2]],
+                self.t_near[i],
+                self.t_far[i],
+                self.frame[i],
+            );
+        }
+        out
+    }
+}
+
+/// Where the grid sits in the slab's local frame.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct GridPlacement {
+    /// Local position of the grid's minimum corner, metres.
+    pub min: [f64; 3],
+    /// Cell size along each axis, metres.
+    pub cell: [f64; 3],
+}
+
+/// How rays are sampled.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Sampling {
+    /// Samples per ray.
+    pub samples: usize,
+    /// Opacity of raw value `softplus(x) = 1`, 1/m.
+    pub sigma_scale: f64,
+    /// Modulation frequency, Hz.
+    pub modulation_hz: f64,
+}
+
+/// Rendered rays, and what the field says along them.
+#[derive(Debug, Clone)]
+pub struct RenderedRays {
+    /// Phase output 1, training units, `[rays]`.
+    pub p1: Tensor<1>,
+    /// Phase output 2, `[rays]`.
+    pub p2: Tensor<1>,
+    /// Sample distances from the sensor, metres, `[rays, samples]`.
+    pub t: Tensor<2>,
+    /// Opacity at the samples, 1/m, `[rays, samples]`.
+    pub sigma: Tensor<2>,
+    /// One-way transmittance up to each sample, `[rays, samples]`.
+    pub transmittance: Tensor<2>,
+    /// Reflectance at the samples, `[rays, samples]`.
+    pub reflectance: Tensor<2>,
+    /// Weight of the time-dependent part at the samples, `[rays, samples]`.
+    pub blend: Tensor<2>,
+}
+
+/// Renders `rays` through `field`. With `jitter`, samples are stratified at random within
+/// their bins (training); without, they sit at bin centres.
+pub fn render(
+    field: &NirfField,
+    config: &FieldConfig,
+    grid: &GridPlacement,
+    sampling: &Sampling,
+    rays: &RayBatch,
+    jitter: Option<&mut SeededRng>,
+    device: &Device,
+) -> RenderedRays {
+    let r = rays.len();
+    let s = sampling.samples;
+    let n = r * s;
+    // Sample distances, positions and grid coordinates on the host: they carry no gradient.
+    let mut t = Vec::with_capacity(n);
+    let mut delta = Vec::with_capacity(r);
+    let mut jitter = jitter;
+    for i in 0..r {
+        let (t0, t1) = (rays.t_near[i], rays.t_far[i]);
+        let step = (t1 - t0) / s as f32;
+        delta.push(step);
+        for k in 0..s {
+            let u = match jitter.as_deref_mut() {
+                Some(rng) => rng.uniform() as f32,
+                None => 0.5,
+            };
+            t.push(t0 + (k as f32 + u) * step);
+        }
+    }
+    let [nx, ny, nz] = config.grid;
+    let mut corner_index = Vec::with_capacity(n * 8);
+    let mut corner_weight = Vec::with_capacity(n * 8);
+    for i in 0..r {
+        let o = &rays.origins[3 * i..3 * i + 3];
+        let d = &rays.dirs[3 * i..3 * i + 3];
+        for k in 0..s {
+            let tk = t[i * s + k];
+            let mut base = [0usize; 3];
+            let mut frac = [0f32; 3];
+            for a in 0..3 {
+                let p = f64::from(o[a] + d[a] * tk);
+                let g = ((p - grid.min[a]) / grid.cell[a] - 0.5)
+                    .clamp(0.0, (config.grid[a] - 1) as f64 - 1e-4);
+                let b = (g.floor() as usize).min(config.grid[a] - 2);
+                base[a] = b;
+                frac[a] = (g - b as f64) as f32;
+            }
+            for corner in 0..8 {
+                let (cx, cy, cz) = (corner & 1, (corner >> 1) & 1, (corner >> 2) & 1);
+                let idx = (base[0] + cx) + nx * ((base[1] + cy) + ny * (base[2] + cz));
+                debug_assert!(idx < nx * ny * nz);
+                let w = |f: f32, c: usize| if c == 1 { f } else { 1.0 - f };
+                corner_index.push(idx as i64);
+                corner_weight.push(w(frac[0], cx) * w(frac[1], cy) * w(frac[2], cz));
+            }
+        }
+    }
+    let c = config.features;
+    let index = Tensor::<1, Int>::from_data(TensorData::new(corner_index, [n * 8]), device);
+    let weight = Tensor::<3>::from_data(TensorData::new(corner_weight, [n, 8, 1]), device);
+    let features = (field.grid.val().select(0, index).reshape([n, 8, c]) * weight)
+        .sum_dim(1)
+        .reshape([n, c]);
+    // View directions and time codes, per ray, repeated per sample.
+    let e = config.dir_encoding_len();
+    let mut enc = Vec::with_capacity(r * e);
+    for i in 0..r {
+        config.encode_dir(
+            [rays.dirs[3 * i], rays.dirs[3 * i + 1], rays.dirs[3 * i + 2]],
+            &mut enc,
+        );
+    }
+    let dirs = Tensor::<2>::from_data(TensorData::new(enc, [r, e]), device)
+        .unsqueeze_dim::<3>(1)
+        .repeat_dim(1, s)
+        .reshape([n, e]);
+    let frames = Tensor::<1, Int>::from_data(TensorData::new(rays.frame.clone(), [r]), device);
+    let codes = field.time_codes.val().select(0, frames);
+    let tc = config.time_code;
+    let codes = codes
+        .unsqueeze_dim::<3>(1)
+        .repeat_dim(1, s)
+        .reshape([n, tc]);
+    let out = field.decode(features, dirs, codes, sampling.sigma_scale);
+    let sigma = out.sigma.reshape([r, s]);
+    let reflectance = out.reflectance.reshape([r, s]);
+    let blend = out.blend.reshape([r, s]);
+
+    let delta_t = Tensor::<2>::from_data(TensorData::new(delta, [r, 1]), device);
+    let optical = sigma.clone() * delta_t;
+    let tau_before = optical.clone().cumsum(1) - optical.clone();
+    let transmittance = tau_before.neg().exp();
+    let alpha = optical.neg().exp().neg().add_scalar(1.0);
+    let k_phase = 4.0 * std::f64::consts::PI * sampling.modulation_hz / SPEED_OF_LIGHT_M_S;
+    let mut cos = Vec::with_capacity(n);
+    let mut sin = Vec::with_capacity(n);
+    let mut inv_t2 = Vec::with_capacity(n);
+    for &tk in &t {
+        let phi = k_phase * f64::from(tk);
+        cos.push(phi.cos() as f32);
+        sin.push(phi.sin() as f32);
+        inv_t2.push(1.0 / (tk * tk).max(1e-6));
+    }
+    let t_tensor = Tensor::<2>::from_data(TensorData::new(t, [r, s]), device);
+    let inv_t2 = Tensor::<2>::from_data(TensorData::new(inv_t2, [r, s]), device);
+    let cos = Tensor::<2>::from_data(TensorData::new(cos, [r, s]), device);
+    let sin = Tensor::<2>::from_data(TensorData::new(sin, [r, s]), device);
+    let scale = field.log_scale.val().exp().reshape([1, 1]);
+    let weight =
+        transmittance.clone().powf_scalar(2.0) * alpha * reflectance.clone() * inv_t2 * scale;
+    let p1 = (weight.clone() * cos).sum_dim(1).reshape([r]);
+    let p2 = (weight * sin).sum_dim(1).reshape([r]);
+    RenderedRays {
+        p1,
+        p2,
+        t: t_tensor,
+        sigma,
+        transmittance,
+        reflectance,
+        blend,
+    }
+}

@@ -1,0 +1,158 @@
+//! Training: an L2 loss between rendered and measured phase outputs, minimised with Adam
+//! (paper, section 6.1: learning rate 1e-3, halved after 5000 iterations, by default).
+
+use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
+use burn::prelude::*;
+use burn::tensor::TensorData;
+use nirf_tof::seeded_rng::SeededRng;
+use serde::{Deserialize, Serialize};
+
+use crate::model::{FieldConfig, NirfField};
+use crate::render::{GridPlacement, RayBatch, Sampling, render};
+
+/// Rays with their measured phase outputs, in training units.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct TrainingSet {
+    /// The rays.
+    pub rays: RayBatch,
+    /// Measured phase output 1 per ray.
+    pub p1: Vec<f32>,
+    /// Measured phase output 2 per ray.
+    pub p2: Vec<f32>,
+}
+
+/// How training runs.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct TrainConfig {
+    /// Iterations (optimiser steps).
+    pub iterations: usize,
+    /// Rays per step.
+    pub batch_rays: usize,
+    /// Adam learning rate.
+    pub learning_rate: f64,
+    /// The learning rate halves every this many iterations.
+    pub halve_every: usize,
+    /// Seed of batch sampling and jitter.
+    pub seed: u64,
+    /// Weight of the penalty on the time-dependent part's blend weight, so that the static
+    /// field explains what it can and the time codes only what moves.
+    pub blend_penalty: f64,
+}
+
+impl Default for TrainConfig {
+    fn default() -> Self {
+        Self {
+            iterations: 2000,
+            batch_rays: 4096,
+            learning_rate: 1e-3,
+            halve_every: 5000,
+            seed: 0,
+            blend_penalty: 0.01,
+        }
+    }
+}
+
+impl TrainConfig {
+    /// The learning rate at iteration `it`.
+    pub fn learning_rate_at(&self, it: usize) -> f64 {
+        let halvings = it.checked_div(self.halve_every.max(1)).unwrap_or(0);
+        self.learning_rate * 0.5f64.powi(halvings.min(60) as i32)
+    }
+}
+
+/// A field being trained.
+pub struct Trainer {
+    /// The field (on an autodiff device).
+    pub field: NirfField,
+    /// Its shape.
+    pub field_config: FieldConfig,
+    /// Where its grid sits.
+    pub grid: GridPlacement,
+    /// How rays are sampled.
+    pub sampling: Sampling,
+    /// How training runs.
+    pub config: TrainConfig,
+    optim: ModuleOptimizer,
+    rng: SeededRng,
+    iteration: usize,
+    device: Device,
+}
+
+impl std::fmt::Debug for Trainer {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Trainer")
+            .field("field_config", &self.field_config)
+            .field("iteration", &self.iteration)
+            .finish_non_exhaustive()
+    }
+}
+
+/// The L2 loss between rendered and measured phase outputs, `[1]`.
+pub fn phase_loss(p1: Tensor<1>, p2: Tensor<1>, y1: Tensor<1>, y2: Tensor<1>) -> Tensor<1> {
+    ((p1 - y1).powf_scalar(2.0) + (p2 - y2).powf_scalar(2.0)).mean()
+}
+
+impl Trainer {
+    /// A trainer for a fresh field. `device` must have autodiff on.
+    pub fn new(
+        field_config: FieldConfig,
+        grid: GridPlacement,
+        sampling: Sampling,
+        config: TrainConfig,
+        device: Device,
+    ) -> Self {
+        let field = field_config.init(&device, config.seed);
+        Self {
+            field,
+            field_config,
+            grid,
+            sampling,
+            optim: AdamConfig::new().init(),
+            rng: SeededRng::new(config.seed, &[0x7A1]),
+            iteration: 0,
+            config,
+            device,
+        }
+    }
+
+    /// Iterations done.
+    pub fn iteration(&self) -> usize {
+        self.iteration
+    }
+
+    /// One optimiser step on a random batch of `set`; returns the batch's phase loss.
+    pub fn step(&mut self, set: &TrainingSet) -> f32 {
+        let n = set.rays.len();
+        let b = self.config.batch_rays.min(n).max(1);
+        let idx: Vec<usize> = (0..b)
+            .map(|_| (self.rng.uniform() * n as f64) as usize % n)
+            .collect();
+        let rays = set.rays.select(&idx);
+        let y1: Vec<f32> = idx.iter().map(|&i| set.p1[i]).collect();
+        let y2: Vec<f32> = idx.iter().map(|&i| set.p2[i]).collect();
+        let out = render(
+            &self.field,
+            &self.field_config,
+            &self.grid,
+            &self.sampling,
+            &rays,
+            Some(&mut self.rng),
+            &self.device,
+        );
+        let y1 = Tensor::<1>::from_data(TensorData::new(y1, [b]), &self.device);
+        let y2 = Tensor::<1>::from_data(TensorData::new(y2, [b]), &self.device);
+        let data = phase_loss(out.p1, out.p2, y1, y2);
+        let loss = data.clone() + out.blend.mean().mul_scalar(self.config.blend_penalty);
+        let grads = GradientsParams::from_grads(loss.backward(), &self.field);
+        let lr = self.config.learning_rate_at(self.iteration);
+        self.field = self.optim.step(lr, self.field.clone(), grads);
+        self.iteration += 1;
+        data.into_scalar::<f32>()
+    }
+
+    /// The field without autodiff, for rendering and queries.
+    pub fn inference_field(&self) -> NirfField {
+        self.field.valid()
+    }
+}
