@@ -12,12 +12,20 @@
 //! - [`render`]: rays through the field composited into phase outputs;
 //! - [`training`]: the loss and the optimiser loop;
 //! - [`query`]: the field along any ray, for the detector;
+//! - [`scan`]: a bundle made ready for training, and the field's layout over its slab;
+//! - [`quality`]: held-out frames scored against the noise-free truth;
+//! - [`checkpoint`]: trained fields saved and loaded, with a format version;
+//! - [`device`]: compute devices by name;
 //! - [`error`]: the errors, [`FieldError`].
 
+pub mod checkpoint;
+pub mod device;
 pub mod error;
 pub mod model;
+pub mod quality;
 pub mod query;
 pub mod render;
+pub mod scan;
 pub mod slab;
 pub mod training;
 

@@ -13,6 +13,7 @@ use burn::prelude::*;
 use burn::tensor::TensorData;
 use nirf_tof::phasor::SPEED_OF_LIGHT_M_S;
 use nirf_tof::seeded_rng::SeededRng;
+use serde::{Deserialize, Serialize};
 
 use crate::model::{FieldConfig, NirfField};
 
@@ -72,7 +73,7 @@ impl RayBatch {
 }
 
 /// Where the grid sits in the slab's local frame.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct GridPlacement {
     /// Local position of the grid's minimum corner, metres.
     pub min: [f64; 3],
@@ -81,7 +82,7 @@ pub struct GridPlacement {
 }
 
 /// How rays are sampled.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct Sampling {
     /// Samples per ray.
     pub samples: usize,

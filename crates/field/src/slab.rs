@@ -4,12 +4,21 @@
 //! sensor), `x` runs along the screen to the right as the sensor sees it, `y` down; the
 //! surface is at `z = 0`, so cameras behind it sit at small positive `z`.
 //!
-//! Finding the slab in a bundle's data (the screen's plane and outline) is not here yet: see
-//! the field issue's note for what was tried and why it is harder than a plane fit.
+//! The slab is found in the data ([`ScreenSlab::estimate`]): the screen is the dark region the
+//! sensor aims at (its outline in amplitude), and its plane is fitted to the depth of that
+//! region's pixels over all frames, each weighted by its amplitude squared. Depth alone cannot
+//! separate the screen from the wall: at 11.78 MHz one radian of phase is two metres, so a
+//! dark panel's single-pixel depth is noisy by about ten centimetres, and 20 cm of depth moves
+//! the phase by only 0.1 rad.
 
-use nalgebra::{Point3, Vector3};
-use nirf_tof::{Pose, SensorSpec};
+use std::collections::VecDeque;
+
+use nalgebra::{Isometry3, Matrix3, Point3, Rotation3, Translation3, UnitQuaternion, Vector3};
+use nirf_tof::phasor::PhaseOutputs;
+use nirf_tof::{PhaseFrame, Pose, SensorSpec};
 use serde::{Deserialize, Serialize};
+
+use crate::error::{FieldError, Result};
 
 /// A box around the screen, in the slab's local frame.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -20,6 +29,44 @@ pub struct ScreenSlab {
     pub min: [f64; 3],
     /// Box maximum corner, local metres.
     pub max: [f64; 3],
+    /// Robust scatter of the screen's pixels about the fitted plane, metres, amplitude
+    /// weighted (how well the plane is known).
+    pub plane_scatter_m: f64,
+    /// Screen pixels the fit used, over all frames.
+    pub screen_pixels: usize,
+}
+
+/// How the slab is found.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct SlabConfig {
+    /// Half-size of the central window whose amplitude is the screen's level, pixels.
+    pub centre_window_px: u32,
+    /// Pixels eroded from the screen's mask, so that pixels mixing with the wall drop out.
+    pub erode_px: u32,
+    /// Screen pixels are at most this many times as bright as the image centre's median
+    /// (brighter ones belong to the specular pattern, whose depth reads farther).
+    pub max_over_centre: f32,
+    /// Margin around the screen's extent, metres.
+    pub margin_m: f64,
+    /// How far in front of the fitted plane the slab reaches, metres.
+    pub front_m: f64,
+    /// How far behind it the slab reaches, metres (cameras sit up to a few centimetres behind
+    /// a TV panel).
+    pub back_m: f64,
+}
+
+impl Default for SlabConfig {
+    fn default() -> Self {
+        Self {
+            centre_window_px: 4,
+            erode_px: 2,
+            max_over_centre: 2.0,
+            margin_m: 0.01,
+            front_m: 0.01,
+            back_m: 0.04,
+        }
+    }
 }
 
 /// The world-frame ray through pixel `(u, v)` from `pose`: origin and unit direction.
@@ -30,7 +77,299 @@ pub fn pixel_ray(spec: &SensorSpec, pose: &Pose, u: f64, v: f64) -> (Vector3<f64
     (iso.translation.vector, d)
 }
 
+/// The screen's mask in one frame: the dark region around the image centre, flood-filled over
+/// pixels darker than the geometric mean of the centre's and the border's amplitude (and at
+/// most `max_over_centre` times the centre's), then eroded. Empty when the border is not
+/// brighter than the centre, or the region reaches the image's edge (no outline to find).
+pub fn screen_mask(frame: &PhaseFrame, config: &SlabConfig) -> Vec<bool> {
+    let (w, h) = (frame.width as usize, frame.height as usize);
+    let n = w * h;
+    let median = |mut v: Vec<f32>| -> f32 {
+        if v.is_empty() {
+            return 0.0;
+        }
+        v.sort_by(f32::total_cmp);
+        v[v.len() / 2]
+    };
+    let r = config.centre_window_px as usize;
+    let (cu, cv) = (w / 2, h / 2);
+    let mut centre = Vec::new();
+    for v in cv.saturating_sub(r)..(cv + r + 1).min(h) {
+        for u in cu.saturating_sub(r)..(cu + r + 1).min(w) {
+            centre.push(frame.amplitude[v * w + u]);
+        }
+    }
+    let mut border = Vec::new();
+    for u in 0..w {
+        border.push(frame.amplitude[u]);
+        border.push(frame.amplitude[(h - 1) * w + u]);
+    }
+    for v in 0..h {
+        border.push(frame.amplitude[v * w]);
+        border.push(frame.amplitude[v * w + w - 1]);
+    }
+    let (a_screen, a_wall) = (median(centre), median(border));
+    let mut mask = vec![false; n];
+    if a_wall < 2.0 * a_screen.max(1.0) {
+        return mask;
+    }
+    // The plain panel only: the specular pattern's pixels read farther (the amplitude-related
+    // depth error) in a pattern that moves with the sensor.
+    let threshold = (a_screen.max(1.0) * a_wall)
+        .sqrt()
+        .min(config.max_over_centre * a_screen.max(1.0));
+    let dark = |i: usize| frame.valid[i] && frame.amplitude[i] < threshold;
+    let mut queue = VecDeque::new();
+    let start = cv * w + cu;
+    if dark(start) {
+        mask[start] = true;
+        queue.push_back(start);
+    }
+    while let Some(i) = queue.pop_front() {
+        let (u, v) = (i % w, i / w);
+        if u == 0 || v == 0 || u + 1 == w || v + 1 == h {
+            // The dark region reaches the image's edge: no outline to trust in this frame.
+            return vec![false; n];
+        }
+        let mut visit = |j: usize| {
+            if !mask[j] && dark(j) {
+                mask[j] = true;
+                queue.push_back(j);
+            }
+        };
+        if u > 0 {
+            visit(i - 1);
+        }
+        if u + 1 < w {
+            visit(i + 1);
+        }
+        if v > 0 {
+            visit(i - w);
+        }
+        if v + 1 < h {
+            visit(i + w);
+        }
+    }
+    for _ in 0..config.erode_px {
+        let prev = mask.clone();
+        for i in 0..n {
+            let (u, v) = (i % w, i / w);
+            if prev[i]
+                && (u == 0
+                    || v == 0
+                    || u + 1 == w
+                    || v + 1 == h
+                    || !prev[i - 1]
+                    || !prev[i + 1]
+                    || !prev[i - w]
+                    || !prev[i + w])
+            {
+                mask[i] = false;
+            }
+        }
+    }
+    mask
+}
+
+/// A screen pixel's measurement: its ray, the distance measured along it, and its weight (the
+/// inverse of its depth variance, amplitude squared) as measured and as capped for the fit.
+#[derive(Debug, Clone, Copy)]
+struct ScreenPoint {
+    origin: Vector3<f64>,
+    ray: Vector3<f64>,
+    distance: f64,
+    weight: f64,
+    capped: f64,
+}
+
+impl ScreenPoint {
+    fn point(&self) -> Vector3<f64> {
+        self.origin + self.ray * self.distance
+    }
+}
+
+/// One Gauss-Newton step of the plane fit: the measured distances' noise lies along the rays,
+/// so each point's displacement from the current plane along the normal is regressed on where
+/// its ray crosses that plane, which the pose and pixel give exactly (no noise in the
+/// regressors, so no errors-in-variables bias however noisy the depth). Returns the new plane.
+fn refine_plane(
+    points: &[ScreenPoint],
+    origin: Vector3<f64>,
+    normal: Vector3<f64>,
+) -> Option<(Vector3<f64>, Vector3<f64>)> {
+    let n = normal.normalize();
+    let helper = if n.x.abs() < 0.9 {
+        Vector3::x()
+    } else {
+        Vector3::y()
+    };
+    let x = (helper - n * helper.dot(&n)).normalize();
+    let y = n.cross(&x);
+    let mut m = Matrix3::zeros();
+    let mut rhs = Vector3::zeros();
+    for q in points {
+        let along = q.ray.dot(&n);
+        if along.abs() < 0.05 {
+            continue;
+        }
+        let s0 = (origin - q.origin).dot(&n) / along;
+        let crossing = q.origin + q.ray * s0 - origin;
+        let v = Vector3::new(crossing.dot(&x), crossing.dot(&y), 1.0);
+        let displacement = (q.distance - s0) * along;
+        let w = q.capped / (along * along);
+        m += v * v.transpose() * w;
+        rhs += v * (displacement * w);
+    }
+    let sol = m.try_inverse()? * rhs;
+    Some((origin + n * sol.z, (n - x * sol.x - y * sol.y).normalize()))
+}
+
+/// Distance of a measurement from the plane along its ray, scaled by the square root of its
+/// weight.
+fn scaled_residual(q: &ScreenPoint, origin: &Vector3<f64>, normal: &Vector3<f64>) -> f64 {
+    let along = normal.dot(&q.ray);
+    if along.abs() < 0.05 {
+        return f64::INFINITY;
+    }
+    let s0 = (origin - q.origin).dot(normal) / along;
+    (q.distance - s0) * q.weight.sqrt()
+}
+
 impl ScreenSlab {
+    /// Finds the screen in the frames (outline in amplitude, plane in depth) and builds the
+    /// slab around it. `poses` are the frames' sensor poses.
+    pub fn estimate(
+        spec: &SensorSpec,
+        frames: &[PhaseFrame],
+        poses: &[Pose],
+        config: &SlabConfig,
+    ) -> Result<Self> {
+        let w = spec.width as usize;
+        // Screen pixels of every frame as world points, weighted by amplitude squared (the
+        // inverse of their depth variance).
+        let mut points: Vec<ScreenPoint> = Vec::new();
+        for (frame, pose) in frames.iter().zip(poses) {
+            let mask = screen_mask(frame, config);
+            for (i, _) in mask
+                .iter()
+                .enumerate()
+                .filter(|(i, m)| **m && !frame.saturated[*i])
+            {
+                let (o, d) = pixel_ray(spec, pose, (i % w) as f64, (i / w) as f64);
+                let po = PhaseOutputs {
+                    p1: f64::from(frame.p1[i]),
+                    p2: f64::from(frame.p2[i]),
+                };
+                let a = po.amplitude();
+                if a > 0.0 {
+                    let distance = po.distance_m(spec.modulation_hz);
+                    points.push(ScreenPoint {
+                        origin: o,
+                        ray: d,
+                        distance,
+                        weight: a * a,
+                        capped: a * a,
+                    });
+                }
+            }
+        }
+        if points.len() < 100 {
+            return Err(FieldError::Data(format!(
+                "only {} screen pixels in {} frames: no screen in view (a dark region at the image centre, against a brighter background)",
+                points.len(),
+                frames.len()
+            )));
+        }
+        // Cap the weights at three times the median amplitude: the few bright pixels beside a
+        // highlight would otherwise outweigh the whole panel, and they carry the
+        // amplitude-related depth error besides.
+        let mut amps: Vec<f64> = points.iter().map(|q| q.weight.sqrt()).collect();
+        amps.sort_by(f64::total_cmp);
+        let cap = 3.0 * amps[amps.len() / 2];
+        for q in &mut points {
+            q.capped = q.weight.min(cap * cap);
+        }
+        // From the weighted centroid facing the mean view: Gauss-Newton steps, trimming on
+        // residuals along the rays scaled by their expected noise.
+        let no_plane = || FieldError::Data("no plane fits the screen's pixels".into());
+        let total: f64 = points.iter().map(|q| q.capped).sum();
+        let mut origin = points
+            .iter()
+            .map(|q| q.point() * q.capped)
+            .sum::<Vector3<f64>>()
+            / total;
+        let mut normal = poses
+            .iter()
+            .map(Pose::forward)
+            .sum::<Vector3<f64>>()
+            .normalize();
+        let mut kept = points.clone();
+        let mut scale = f64::INFINITY;
+        for round in 0..12 {
+            (origin, normal) = refine_plane(&kept, origin, normal).ok_or_else(no_plane)?;
+            if round >= 2 {
+                let mut z: Vec<f64> = kept
+                    .iter()
+                    .map(|q| scaled_residual(q, &origin, &normal).abs())
+                    .collect();
+                z.sort_by(f64::total_cmp);
+                scale = 1.4826 * z[z.len() / 2];
+                kept = points
+                    .iter()
+                    .filter(|q| scaled_residual(q, &origin, &normal).abs() < 3.0 * scale)
+                    .copied()
+                    .collect();
+            }
+        }
+        // The normal points away from the sensors.
+        let mean_eye =
+            poses.iter().map(Pose::position).sum::<Vector3<f64>>() / poses.len().max(1) as f64;
+        if (mean_eye - origin).dot(&normal) > 0.0 {
+            normal = -normal;
+        }
+        let mean_x = poses
+            .iter()
+            .map(|p| p.isometry().rotation * Vector3::x())
+            .sum::<Vector3<f64>>();
+        let mut x = mean_x - normal * mean_x.dot(&normal);
+        if x.norm() < 1e-6 {
+            x = normal.cross(&Vector3::y());
+        }
+        let x = x.normalize();
+        let y = normal.cross(&x);
+        let rot = Rotation3::from_matrix_unchecked(Matrix3::from_columns(&[x, y, normal]));
+        let iso = Isometry3::from_parts(
+            Translation3::from(origin),
+            UnitQuaternion::from_rotation_matrix(&rot),
+        );
+        let (mut xs, mut ys): (Vec<f64>, Vec<f64>) = kept
+            .iter()
+            .map(|q| {
+                // Where the ray crosses the plane: exact, unlike the noisy measured point.
+                let s0 = (origin - q.origin).dot(&normal) / q.ray.dot(&normal);
+                let l = iso
+                    .inverse_transform_point(&Point3::from(q.origin + q.ray * s0))
+                    .coords;
+                (l.x, l.y)
+            })
+            .unzip();
+        let q = |v: &mut Vec<f64>, f: f64| {
+            v.sort_by(f64::total_cmp);
+            v[((v.len() - 1) as f64 * f) as usize]
+        };
+        let (x0, x1) = (q(&mut xs, 0.002), q(&mut xs, 0.998));
+        let (y0, y1) = (q(&mut ys, 0.002), q(&mut ys, 0.998));
+        let total_w: f64 = kept.iter().map(|q| q.weight).sum();
+        let mean_w = total_w / kept.len() as f64;
+        Ok(Self {
+            local_to_world: Pose::from_isometry(&iso),
+            min: [x0 - config.margin_m, y0 - config.margin_m, -config.front_m],
+            max: [x1 + config.margin_m, y1 + config.margin_m, config.back_m],
+            plane_scatter_m: scale / mean_w.sqrt(),
+            screen_pixels: kept.len(),
+        })
+    }
+
     /// A world point in the slab's local frame.
     pub fn to_local(&self, p: &Vector3<f64>) -> Vector3<f64> {
         self.local_to_world
@@ -96,6 +435,8 @@ mod tests {
             local_to_world: Pose::from_isometry(&iso),
             min: [-0.1, -0.05, -0.01],
             max: [0.1, 0.05, 0.04],
+            plane_scatter_m: 0.0,
+            screen_pixels: 0,
         }
     }
 

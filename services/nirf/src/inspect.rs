@@ -4,7 +4,6 @@ use std::path::PathBuf;
 
 use anyhow::{Context, bail};
 use clap::Args;
-use indicatif::{ProgressBar, ProgressStyle};
 use nirf_tof::Bundle;
 use nirf_tof::preview::{RgbImage, amplitude_preview, signed_preview};
 use serde::Serialize;
@@ -97,12 +96,7 @@ pub fn run(args: InspectArgs) -> anyhow::Result<()> {
 
     // Saturation is only known from raw taps: read every frame once.
     let raw = m.encoding == nirf_tof::Encoding::Taps4U16Png;
-    let bar = ProgressBar::new(bundle.len() as u64);
-    bar.set_style(
-        ProgressStyle::with_template("{spinner} reading [{bar:30}] {pos}/{len} frames")
-            .unwrap_or_else(|_| ProgressStyle::default_bar())
-            .progress_chars("=> "),
-    );
+    let bar = crate::progress::bar(bundle.len() as u64, "reading", "frames");
     let mut saturated = 0usize;
     let mut frame_sat = None;
     let mut chosen = None;

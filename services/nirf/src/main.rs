@@ -3,13 +3,17 @@
 //! Layout:
 //! - `simulate`: `nirf simulate`, simulated scans with truth;
 //! - `inspect`: `nirf inspect`, a bundle's summary and previews;
+//! - `train`: `nirf train` and `nirf render`, the field;
 //! - `bench`: `nirf bench ...`, benchmarks that print numbers;
-//! - `logging`: structured logs on stderr.
+//! - `logging`: structured logs on stderr;
+//! - `progress`: progress bars for long work.
 
 mod bench;
 mod inspect;
 mod logging;
+mod progress;
 mod simulate;
+mod train;
 
 use clap::{Parser, Subcommand};
 
@@ -30,6 +34,10 @@ enum Command {
     Simulate(simulate::SimulateArgs),
     /// Summarise a capture bundle and write PNG previews of a frame.
     Inspect(inspect::InspectArgs),
+    /// Train a field on a bundle and write a checkpoint.
+    Train(train::TrainArgs),
+    /// Render a frame's pose from a trained field.
+    Render(train::RenderArgs),
     /// Benchmarks that print their numbers.
     #[command(subcommand)]
     Bench(bench::BenchCommand),
@@ -41,6 +49,8 @@ fn main() -> anyhow::Result<()> {
     match cli.command {
         Command::Simulate(args) => simulate::run(args),
         Command::Inspect(args) => inspect::run(args),
+        Command::Train(args) => train::run_train(args),
+        Command::Render(args) => train::run_render(args),
         Command::Bench(cmd) => bench::run(cmd),
     }
 }

@@ -4,7 +4,6 @@ use std::path::PathBuf;
 
 use anyhow::{Context, bail};
 use clap::Args;
-use indicatif::{ProgressBar, ProgressStyle};
 use nirf_tof::Encoding;
 use nirf_tof::scene::{
     CameraPlacement, Content, PanelPreset, Protector, SceneConfig, WallMaterial,
@@ -189,14 +188,7 @@ pub fn run(args: SimulateArgs) -> anyhow::Result<()> {
         );
     }
     let sim = Simulator::new(config);
-    let bar = ProgressBar::new(args.frames as u64);
-    bar.set_style(
-        ProgressStyle::with_template(
-            "{spinner} simulate [{bar:30}] {pos}/{len} frames {per_sec} eta {eta}",
-        )
-        .unwrap_or_else(|_| ProgressStyle::default_bar())
-        .progress_chars("=> "),
-    );
+    let bar = crate::progress::bar(args.frames as u64, "simulate", "frames");
     let report = sim
         .write(&args.out, args.truth.as_deref(), &|| bar.inc(1))
         .with_context(|| format!("writing the scan to {}", args.out.display()))?;

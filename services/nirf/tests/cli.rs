@@ -196,3 +196,77 @@ fn bad_arguments_and_bundles_are_named() {
     ]);
     assert!(text(&out).contains("nowhere"), "{}", text(&out));
 }
+
+#[test]
+fn train_then_render_a_scan() {
+    let dir = tempfile::tempdir().expect("tmp");
+    let scan = dir.path().join("scan");
+    let s = scan.to_str().expect("utf-8");
+    assert!(
+        nirf(&["simulate", "--frames", "12", "--seed", "4", "--out", s])
+            .status
+            .success()
+    );
+    let model = dir.path().join("model");
+    let m = model.to_str().expect("utf-8");
+    let out = nirf(&[
+        "train",
+        s,
+        "--out",
+        m,
+        "--iters",
+        "20",
+        "--batch-rays",
+        "256",
+        "--samples",
+        "16",
+        "--max-cells",
+        "20000",
+        "--json",
+    ]);
+    assert!(out.status.success(), "{}", text(&out));
+    let report: serde_json::Value = serde_json::from_slice(&out.stdout).expect("one JSON object");
+    assert_eq!(report["iterations"], 20);
+    for key in [
+        "seconds",
+        "heldout_rel_error",
+        "measurement_rel_error",
+        "pose_error_mm",
+        "pose_error_deg",
+    ] {
+        assert!(
+            report[key].as_f64().is_some(),
+            "{key} missing from {report}"
+        );
+    }
+    // The poses the bundle carries are off by tracking noise: millimetres, tenths of a degree.
+    let mm = report["pose_error_mm"].as_f64().expect("number");
+    assert!((0.5..30.0).contains(&mm), "{mm} mm");
+    assert!(model.join("field.bpk").is_file() && model.join("field.json").is_file());
+    let png = dir.path().join("frame.png");
+    let out = nirf(&[
+        "render",
+        m,
+        "--frame",
+        "3",
+        "--out",
+        png.to_str().expect("utf-8"),
+    ]);
+    assert!(out.status.success(), "{}", text(&out));
+    assert_eq!(png_size(&png), (704, 572));
+    let out = nirf(&[
+        "render",
+        m,
+        "--frame",
+        "99",
+        "--out",
+        png.to_str().expect("utf-8"),
+    ]);
+    assert!(
+        text(&out).contains("--frame 99: the field was trained on 12 frames"),
+        "{}",
+        text(&out)
+    );
+    let out = nirf(&["train", s, "--out", m, "--device", "cuda"]);
+    assert!(text(&out).contains("device cuda"), "{}", text(&out));
+}

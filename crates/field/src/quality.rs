@@ -1,0 +1,116 @@
+//! How well a field predicts what it was not trained on: rendered phase outputs of the
+//! held-out frames against the simulator's noise-free outputs, next to the error of the noisy
+//! measurement itself (the field should predict the truth better than one measurement does).
+
+use std::path::Path;
+
+use burn::prelude::*;
+use serde::Serialize;
+
+use crate::error::{FieldError, Result};
+use crate::model::NirfField;
+use crate::query::query_rays;
+use crate::render::RayBatch;
+use crate::scan::{FieldLayout, ScanData};
+
+/// Rays rendered per chunk.
+const CHUNK: usize = 8192;
+
+/// Renders `rays` in chunks; returns phase outputs in counts.
+pub fn render_counts(
+    field: &NirfField,
+    layout: &FieldLayout,
+    rays: &RayBatch,
+    amplitude_ref: f32,
+    device: &Device,
+) -> (Vec<f32>, Vec<f32>) {
+    let (mut p1, mut p2) = (
+        Vec::with_capacity(rays.len()),
+        Vec::with_capacity(rays.len()),
+    );
+    let all: Vec<usize> = (0..rays.len()).collect();
+    for chunk in all.chunks(CHUNK) {
+        let batch = rays.select(chunk);
+        for profile in query_rays(
+            field,
+            &layout.field,
+            &layout.grid,
+            &layout.sampling,
+            &batch,
+            device,
+        ) {
+            p1.push(profile.p1 * amplitude_ref);
+            p2.push(profile.p2 * amplitude_ref);
+        }
+    }
+    (p1, p2)
+}
+
+/// Relative errors on the held-out frames' screen pixels.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Quality {
+    /// Held-out frames scored.
+    pub frames: usize,
+    /// Screen pixels scored.
+    pub pixels: usize,
+    /// `|rendered - truth| / |truth|` over those pixels, truth = noise-free outputs (or the
+    /// measurement when there is no truth).
+    pub heldout_rel_error: f64,
+    /// `|measured - truth| / |truth|`: what one noisy measurement achieves (none without a
+    /// noise-free truth).
+    pub measurement_rel_error: Option<f64>,
+}
+
+/// Scores the field on the held-out frames; `noise_free` is the folder of noise-free outputs.
+pub fn evaluate(
+    field: &NirfField,
+    layout: &FieldLayout,
+    data: &ScanData,
+    noise_free: Option<&Path>,
+    device: &Device,
+) -> Result<Quality> {
+    let (mut err, mut meas, mut norm, mut pixels) = (0.0f64, 0.0f64, 0.0f64, 0usize);
+    for &k in &data.heldout {
+        let f = &data.frames[k];
+        if f.rays.is_empty() {
+            continue;
+        }
+        let (r1, r2) = render_counts(field, layout, &f.rays, data.amplitude_ref, device);
+        let truth: Option<Vec<f32>> = match noise_free {
+            Some(dir) => {
+                let path = data.noise_free_file(dir, k);
+                let bytes = std::fs::read(&path)
+                    .map_err(|e| FieldError::Data(format!("{}: {e}", path.display())))?;
+                let arr =
+                    nirf_tof::bundle::npy::read(&bytes, &path.display().to_string(), "noise_free")?;
+                Some(arr.data)
+            }
+            None => None,
+        };
+        for (j, &px) in f.pixels.iter().enumerate() {
+            let (t1, t2) = match &truth {
+                Some(t) => {
+                    let c = t.len() / (data.sensor.pixel_count()).max(1);
+                    (t[px as usize * c], t[px as usize * c + 1])
+                }
+                None => (f.p1[j], f.p2[j]),
+            };
+            let (t1, t2) = (f64::from(t1), f64::from(t2));
+            err += (f64::from(r1[j]) - t1).powi(2) + (f64::from(r2[j]) - t2).powi(2);
+            meas += (f64::from(f.p1[j]) - t1).powi(2) + (f64::from(f.p2[j]) - t2).powi(2);
+            norm += t1 * t1 + t2 * t2;
+            pixels += 1;
+        }
+    }
+    if pixels == 0 || norm <= 0.0 {
+        return Err(FieldError::Data(
+            "no held-out screen pixels to score".into(),
+        ));
+    }
+    Ok(Quality {
+        frames: data.heldout.len(),
+        pixels,
+        heldout_rel_error: (err / norm).sqrt(),
+        measurement_rel_error: noise_free.map(|_| (meas / norm).sqrt()),
+    })
+}

@@ -1,0 +1,299 @@
+//! A bundle made ready for training: the slab found in its frames, the rays of every frame
+//! that meet the screen with their measured phase outputs, the held-out split, and the
+//! field's layout for that slab.
+
+use std::path::Path;
+
+use nirf_tof::{Bundle, Pose, SensorSpec};
+use serde::{Deserialize, Serialize};
+
+use crate::error::{FieldError, Result};
+use crate::model::{FieldConfig, SurfacePrior};
+use crate::render::{GridPlacement, RayBatch, Sampling};
+use crate::slab::{ScreenSlab, SlabConfig, pixel_ray};
+use crate::training::TrainingSet;
+
+/// The rays of one frame that cross the slab.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct FrameRays {
+    /// Position of the frame in the manifest.
+    pub frame: usize,
+    /// Pixel index (`v * width + u`) of each ray.
+    pub pixels: Vec<u32>,
+    /// The rays, in the slab's frame.
+    pub rays: RayBatch,
+    /// Measured phase output 1, counts.
+    pub p1: Vec<f32>,
+    /// Measured phase output 2, counts.
+    pub p2: Vec<f32>,
+}
+
+/// A bundle made ready for training.
+#[derive(Debug, Clone)]
+pub struct ScanData {
+    /// The sensor.
+    pub sensor: SensorSpec,
+    /// The slab around the screen.
+    pub slab: ScreenSlab,
+    /// The pose of every frame training uses.
+    pub poses: Vec<Pose>,
+    /// Every frame's rays.
+    pub frames: Vec<FrameRays>,
+    /// Frames held out of training (the paper's 100/20 split: every sixth).
+    pub heldout: Vec<usize>,
+    /// Phase outputs are divided by this (the median amplitude of the training rays) for
+    /// training, so that the loss is of order one.
+    pub amplitude_ref: f32,
+    /// Frame file names, for finding noise-free outputs named like them.
+    pub frame_files: Vec<String>,
+}
+
+/// Every sixth frame, from the sixth: 20 of 120.
+pub fn heldout_frames(frames: usize) -> Vec<usize> {
+    (0..frames).filter(|k| k % 6 == 5).collect()
+}
+
+/// The frame whose time code frame `k` uses: itself when it is trained on, else the nearest
+/// trained frame in time (the earlier one on a tie).
+pub fn time_code_frame(k: usize, heldout: &[usize], frames: usize) -> usize {
+    if !heldout.contains(&k) {
+        return k;
+    }
+    (1..frames)
+        .flat_map(|d| [k.checked_sub(d), Some(k + d).filter(|&j| j < frames)])
+        .flatten()
+        .find(|j| !heldout.contains(j))
+        .unwrap_or(k)
+}
+
+impl ScanData {
+    /// Reads every frame of `bundle`, finds the slab and gathers the rays crossing it.
+    pub fn from_bundle(bundle: &Bundle, slab_config: &SlabConfig) -> Result<Self> {
+        let m = bundle.manifest();
+        if !m.has_poses() {
+            return Err(FieldError::Data(format!(
+                "{}: the bundle has no poses; estimating them from the data is not implemented yet",
+                bundle.location()
+            )));
+        }
+        let poses: Vec<Pose> = m.frames.iter().filter_map(|f| f.pose).collect();
+        let phase: Vec<_> = (0..bundle.len())
+            .map(|k| bundle.read_phase_frame(k))
+            .collect::<std::result::Result<_, _>>()?;
+        let spec = bundle.sensor().clone();
+        let slab = ScreenSlab::estimate(&spec, &phase, &poses, slab_config)?;
+        let w = spec.width as usize;
+        let mut frames = Vec::with_capacity(phase.len());
+        let mut amps = Vec::new();
+        let heldout = heldout_frames(phase.len());
+        for (k, (frame, pose)) in phase.iter().zip(&poses).enumerate() {
+            let mut fr = FrameRays {
+                frame: k,
+                ..FrameRays::default()
+            };
+            // A held-out frame's own time code is never trained: it borrows the code of the
+            // nearest training frame in time.
+            let code = time_code_frame(k, &heldout, phase.len()) as i64;
+            for i in 0..frame.len() {
+                if !frame.valid[i] || frame.saturated[i] {
+                    continue;
+                }
+                let (o, d) = pixel_ray(&spec, pose, (i % w) as f64, (i / w) as f64);
+                let (ol, dl) = (slab.to_local(&o), slab.dir_to_local(&d));
+                let Some((t0, t1)) = slab.intersect_local(&ol, &dl) else {
+                    continue;
+                };
+                // Only rays that meet the screen itself (the slab less its margin): through
+                // the margin a ray sees the wall behind, which the slab cannot hold.
+                let tz = -ol.z / dl.z;
+                let (cx, cy) = (ol.x + dl.x * tz, ol.y + dl.y * tz);
+                let m = slab_config.margin_m;
+                if tz <= 0.0
+                    || cx < slab.min[0] + m
+                    || cx > slab.max[0] - m
+                    || cy < slab.min[1] + m
+                    || cy > slab.max[1] - m
+                {
+                    continue;
+                }
+                fr.pixels.push(i as u32);
+                fr.rays.push(
+                    [ol.x as f32, ol.y as f32, ol.z as f32],
+                    [dl.x as f32, dl.y as f32, dl.z as f32],
+                    t0 as f32,
+                    t1 as f32,
+                    code,
+                );
+                fr.p1.push(frame.p1[i]);
+                fr.p2.push(frame.p2[i]);
+                if !heldout.contains(&k) {
+                    amps.push(frame.amplitude[i]);
+                }
+            }
+            frames.push(fr);
+        }
+        if amps.is_empty() {
+            return Err(FieldError::Data(format!(
+                "{}: no training pixel crosses the screen's slab",
+                bundle.location()
+            )));
+        }
+        amps.sort_by(f32::total_cmp);
+        let amplitude_ref = amps[amps.len() / 2].max(1.0);
+        Ok(Self {
+            sensor: spec,
+            slab,
+            poses,
+            frames,
+            heldout,
+            amplitude_ref,
+            frame_files: m.frames.iter().map(|f| f.file.clone()).collect(),
+        })
+    }
+
+    /// The training rays (all but the held-out frames), phase outputs in training units.
+    pub fn training_set(&self) -> TrainingSet {
+        let mut set = TrainingSet::default();
+        for f in self
+            .frames
+            .iter()
+            .filter(|f| !self.heldout.contains(&f.frame))
+        {
+            let all: Vec<usize> = (0..f.rays.len()).collect();
+            let rays = f.rays.select(&all);
+            set.rays.origins.extend(rays.origins);
+            set.rays.dirs.extend(rays.dirs);
+            set.rays.t_near.extend(rays.t_near);
+            set.rays.t_far.extend(rays.t_far);
+            set.rays.frame.extend(rays.frame);
+            set.p1.extend(f.p1.iter().map(|v| v / self.amplitude_ref));
+            set.p2.extend(f.p2.iter().map(|v| v / self.amplitude_ref));
+        }
+        set
+    }
+
+    /// The noise-free file of frame `k` in folder `dir`: named like the frame, `.npy`.
+    pub fn noise_free_file(&self, dir: &Path, k: usize) -> std::path::PathBuf {
+        let name = Path::new(&self.frame_files[k])
+            .file_stem()
+            .map(|s| s.to_string_lossy().to_string())
+            .unwrap_or_default();
+        dir.join(format!("{name}.npy"))
+    }
+}
+
+/// How the field is laid out over a slab.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct LayoutConfig {
+    /// Grid cells at most.
+    pub max_cells: usize,
+    /// Depth resolution of the grid, metres.
+    pub depth_cell_m: f64,
+    /// Features per cell.
+    pub features: usize,
+    /// Hidden width of the MLPs.
+    pub hidden: usize,
+    /// Time-code length.
+    pub time_code: usize,
+    /// Octaves of the direction encoding.
+    pub dir_octaves: usize,
+    /// Samples per ray (64 in the paper).
+    pub samples: usize,
+}
+
+impl Default for LayoutConfig {
+    fn default() -> Self {
+        Self {
+            max_cells: 250_000,
+            depth_cell_m: 0.0015,
+            features: 8,
+            hidden: 32,
+            time_code: 4,
+            dir_octaves: 5,
+            samples: 64,
+        }
+    }
+}
+
+/// The field's shape, where its grid sits, and how rays are sampled.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct FieldLayout {
+    /// The field's shape.
+    pub field: FieldConfig,
+    /// Where its grid sits.
+    pub grid: GridPlacement,
+    /// How rays are sampled.
+    pub sampling: Sampling,
+}
+
+impl FieldLayout {
+    /// The layout for `slab` with `frames` time codes, starting from the screen's surface.
+    pub fn for_slab(
+        slab: &ScreenSlab,
+        frames: usize,
+        modulation_hz: f64,
+        config: &LayoutConfig,
+    ) -> Self {
+        let size = slab.size();
+        let nz = ((size[2] / config.depth_cell_m).round() as usize).clamp(4, 64);
+        let lateral = ((size[0] * size[1] * nz as f64) / config.max_cells as f64)
+            .sqrt()
+            .max(0.0015);
+        let nx = ((size[0] / lateral).ceil() as usize).max(2);
+        let ny = ((size[1] / lateral).ceil() as usize).max(2);
+        let cell = [
+            size[0] / nx as f64,
+            size[1] / ny as f64,
+            size[2] / nz as f64,
+        ];
+        let grid = GridPlacement {
+            min: slab.min,
+            cell,
+        };
+        // The surface z = 0 as a fractional cell index (cells are centred at (i + 0.5) cell).
+        let z_index = (0.0 - slab.min[2]) / cell[2] - 0.5;
+        let field = FieldConfig {
+            grid: [nx, ny, nz],
+            features: config.features,
+            hidden: config.hidden,
+            time_code: config.time_code,
+            dir_octaves: config.dir_octaves,
+            frames,
+            empty_raw_opacity: -6.0,
+            surface: Some(SurfacePrior {
+                z_index,
+                raw_opacity: -1.0,
+            }),
+        };
+        let sampling = Sampling {
+            samples: config.samples,
+            sigma_scale: config.samples as f64 / size[2].max(1e-3),
+            modulation_hz,
+        };
+        Self {
+            field,
+            grid,
+            sampling,
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn held_out_frames_borrow_the_nearest_trained_time_code() {
+        let heldout = heldout_frames(120);
+        assert_eq!(heldout.len(), 20);
+        assert_eq!(heldout[0], 5);
+        assert_eq!(time_code_frame(4, &heldout, 120), 4);
+        assert_eq!(time_code_frame(5, &heldout, 120), 4);
+        assert_eq!(time_code_frame(119, &heldout, 120), 118);
+        // Every frame maps to a trained one.
+        for k in 0..120 {
+            assert!(!heldout.contains(&time_code_frame(k, &heldout, 120)));
+        }
+    }
+}

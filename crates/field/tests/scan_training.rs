@@ -1,0 +1,184 @@
+//! A simulated scan, end to end: rays gathered through the found slab, a short training,
+//! held-out frames scored against the noise-free truth, and a checkpoint round trip.
+
+use burn::prelude::*;
+use nirf_field::checkpoint::{self, CHECKPOINT_FORMAT, CheckpointMeta};
+use nirf_field::quality::{evaluate, render_counts};
+use nirf_field::scan::{FieldLayout, LayoutConfig, ScanData};
+use nirf_field::slab::SlabConfig;
+use nirf_field::training::{TrainConfig, Trainer};
+use nirf_tof::Bundle;
+use nirf_tof::simulate::{SimulationConfig, Simulator};
+use nirf_tof::truth::Truth;
+
+struct Trained {
+    _dir: tempfile::TempDir,
+    untrained: nirf_field::NirfField,
+    data: ScanData,
+    layout: FieldLayout,
+    trainer: Trainer,
+    noise_free: std::path::PathBuf,
+}
+
+/// Simulates a scan into a fresh directory and opens it.
+fn simulated(config: SimulationConfig) -> (tempfile::TempDir, Bundle) {
+    let dir = tempfile::tempdir().expect("tmp");
+    let out = dir.path().join("scan");
+    Simulator::new(config)
+        .write(&out, None, &|| {})
+        .expect("simulate");
+    let bundle = Bundle::open(&out).expect("open");
+    (dir, bundle)
+}
+
+fn train(iterations: usize) -> Trained {
+    let (dir, bundle) = simulated(SimulationConfig {
+        frames: 36,
+        seed: 8,
+        ..SimulationConfig::default()
+    });
+    let data = ScanData::from_bundle(&bundle, &SlabConfig::default()).expect("a screen in view");
+    assert_eq!(data.heldout, vec![5, 11, 17, 23, 29, 35]);
+    let layout = FieldLayout::for_slab(
+        &data.slab,
+        data.frames.len(),
+        data.sensor.modulation_hz,
+        &LayoutConfig {
+            max_cells: 60_000,
+            samples: 32,
+            ..LayoutConfig::default()
+        },
+    );
+    let set = data.training_set();
+    assert!(
+        set.rays.len() > 30 * 1000,
+        "{} training rays",
+        set.rays.len()
+    );
+    let config = TrainConfig {
+        iterations,
+        batch_rays: 1024,
+        learning_rate: 0.02,
+        halve_every: iterations / 2,
+        seed: 2,
+        blend_penalty: 0.01,
+    };
+    let mut trainer = Trainer::new(
+        layout.field.clone(),
+        layout.grid,
+        layout.sampling,
+        config,
+        Device::flex().autodiff(),
+    );
+    let untrained = trainer.inference_field();
+    for _ in 0..iterations {
+        trainer.step(&set);
+    }
+    let truth = Truth::read(dir.path().join("scan.truth.json")).expect("truth");
+    let noise_free = dir
+        .path()
+        .join(truth.noise_free.expect("noise-free outputs"));
+    Trained {
+        _dir: dir,
+        untrained,
+        data,
+        layout,
+        trainer,
+        noise_free,
+    }
+}
+
+#[test]
+fn a_short_training_on_a_simulated_scan_is_scored_and_checkpointed() {
+    let t = train(150);
+    let device = Device::flex();
+    let field = t.trainer.inference_field();
+    let q = evaluate(&field, &t.layout, &t.data, Some(&t.noise_free), &device).expect("scored");
+    eprintln!("quality after 150 steps: {q:?}");
+    assert_eq!(q.frames, 6);
+    assert!(q.pixels > 3000, "{} held-out pixels", q.pixels);
+    let measurement = q.measurement_rel_error.expect("a noise-free truth");
+    assert!(
+        measurement > 0.01 && measurement < 0.5,
+        "measurement error {measurement}"
+    );
+    // Training must bring the held-out frames clearly closer to the truth than the field it
+    // started from (the quality targets are measured by `nirf train`, not here).
+    let before = evaluate(
+        &t.untrained,
+        &t.layout,
+        &t.data,
+        Some(&t.noise_free),
+        &device,
+    )
+    .expect("scored");
+    eprintln!("untrained: {before:?}");
+    assert!(
+        q.heldout_rel_error < 0.8 * before.heldout_rel_error,
+        "held-out error {} after, {} before",
+        q.heldout_rel_error,
+        before.heldout_rel_error
+    );
+
+    // Checkpoint round trip: the same weights, the same predictions.
+    let dir = tempfile::tempdir().expect("tmp");
+    let meta = CheckpointMeta {
+        format: CHECKPOINT_FORMAT.into(),
+        sensor: t.data.sensor.clone(),
+        layout: t.layout.clone(),
+        slab: t.data.slab.clone(),
+        poses: t.data.poses.clone(),
+        amplitude_ref: t.data.amplitude_ref,
+        iterations: t.trainer.iteration(),
+        scan: "test".into(),
+    };
+    checkpoint::save(dir.path(), &field, &meta).expect("saved");
+    let (loaded, meta_back) = checkpoint::load(dir.path(), &device).expect("loaded");
+    assert_eq!(meta_back, meta);
+    let a: Vec<f32> = field.grid.val().into_data().try_to_vec().expect("f32");
+    let b: Vec<f32> = loaded.grid.val().into_data().try_to_vec().expect("f32");
+    assert_eq!(a, b, "grid weights differ after loading");
+    let rays = &t.data.frames[5].rays;
+    let (p1a, p2a) = render_counts(&field, &t.layout, rays, t.data.amplitude_ref, &device);
+    let (p1b, p2b) = render_counts(&loaded, &t.layout, rays, t.data.amplitude_ref, &device);
+    assert_eq!((p1a, p2a), (p1b, p2b), "predictions differ after loading");
+
+    // Another format version is refused by name.
+    let path = dir.path().join(checkpoint::META_FILE);
+    let text = std::fs::read_to_string(&path)
+        .expect("meta")
+        .replace(CHECKPOINT_FORMAT, "nirf-field/9");
+    std::fs::write(&path, text).expect("write");
+    let e = checkpoint::load(dir.path(), &device).expect_err("wrong version");
+    assert!(
+        e.to_string()
+            .contains("format is \"nirf-field/9\", expected \"nirf-field/1\""),
+        "{e}"
+    );
+    std::fs::remove_file(dir.path().join(checkpoint::WEIGHTS_FILE)).expect("rm");
+    std::fs::write(
+        &path,
+        std::fs::read_to_string(&path)
+            .expect("meta")
+            .replace("nirf-field/9", CHECKPOINT_FORMAT),
+    )
+    .expect("w");
+    let e = checkpoint::load(dir.path(), &device).expect_err("no weights");
+    assert!(
+        e.to_string().contains("field.bpk") && e.to_string().contains("not found"),
+        "{e}"
+    );
+}
+
+#[test]
+fn a_bundle_without_poses_is_refused_for_now() {
+    let (_dir, bundle) = simulated(SimulationConfig {
+        frames: 6,
+        seed: 1,
+        write_poses: false,
+        write_noise_free: false,
+        ..SimulationConfig::default()
+    });
+    let e = ScanData::from_bundle(&bundle, &SlabConfig::default()).expect_err("no poses");
+    assert!(e.to_string().contains("no poses"), "{e}");
+}

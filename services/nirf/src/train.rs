@@ -1,0 +1,279 @@
+//! `nirf train` and `nirf render`: fit a field to a bundle, and render frames from it.
+
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use anyhow::{Context, bail};
+use clap::Args;
+use nirf_field::checkpoint::{self, CHECKPOINT_FORMAT, CheckpointMeta};
+use nirf_field::device::{inference_device, training_device};
+use nirf_field::quality::{evaluate, render_counts};
+use nirf_field::render::RayBatch;
+use nirf_field::scan::{FieldLayout, LayoutConfig, ScanData};
+use nirf_field::slab::{SlabConfig, pixel_ray};
+use nirf_field::training::{TrainConfig, Trainer};
+use nirf_tof::preview::amplitude_preview;
+use nirf_tof::truth::Truth;
+use nirf_tof::{Bundle, PhaseFrame};
+use serde::Serialize;
+
+/// Arguments of `nirf train`.
+#[derive(Debug, Args)]
+pub struct TrainArgs {
+    /// The bundle: a directory or a .tar.
+    bundle: PathBuf,
+    /// Where to write the checkpoint (a directory).
+    #[arg(long)]
+    out: PathBuf,
+    /// Compute device: flex (CPU), cuda, wgpu.
+    #[arg(long, default_value = "flex")]
+    device: String,
+    /// Optimiser steps.
+    #[arg(long, default_value_t = 2000)]
+    iters: usize,
+    /// Rays per step.
+    #[arg(long, default_value_t = 2048)]
+    batch_rays: usize,
+    /// Adam learning rate (the paper's is 1e-3 for its MLP; the grid learns faster at 2e-2).
+    #[arg(long, default_value_t = 0.02)]
+    lr: f64,
+    /// The learning rate halves every this many steps.
+    #[arg(long, default_value_t = 5000)]
+    halve_every: usize,
+    /// Samples per ray.
+    #[arg(long, default_value_t = 64)]
+    samples: usize,
+    /// Grid cells at most.
+    #[arg(long, default_value_t = 250_000)]
+    max_cells: usize,
+    /// Seed of initialisation and batches.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// The truth file, read only for the report (default: <bundle>.truth.json if present).
+    #[arg(long)]
+    truth: Option<PathBuf>,
+    /// Print the report as one JSON object on stdout.
+    #[arg(long)]
+    json: bool,
+}
+
+/// What `nirf train --json` prints.
+#[derive(Debug, Serialize)]
+struct TrainReport {
+    seconds: f64,
+    iterations: usize,
+    final_loss: f32,
+    training_rays: usize,
+    grid: [usize; 3],
+    heldout_frames: usize,
+    heldout_pixels: usize,
+    heldout_rel_error: f64,
+    measurement_rel_error: Option<f64>,
+    pose_error_mm: Option<f64>,
+    pose_error_deg: Option<f64>,
+    checkpoint: String,
+}
+
+fn truth_beside(bundle: &Path) -> PathBuf {
+    nirf_tof::simulate::default_truth_path(bundle)
+}
+
+/// Runs `nirf train`.
+pub fn run_train(args: TrainArgs) -> anyhow::Result<()> {
+    let start = Instant::now();
+    let device = training_device(&args.device)?;
+    let bundle = Bundle::open(&args.bundle)
+        .with_context(|| format!("opening bundle {}", args.bundle.display()))?;
+    let data = ScanData::from_bundle(&bundle, &SlabConfig::default())
+        .with_context(|| format!("preparing {}", bundle.location()))?;
+    let layout = FieldLayout::for_slab(
+        &data.slab,
+        data.frames.len(),
+        data.sensor.modulation_hz,
+        &LayoutConfig {
+            max_cells: args.max_cells,
+            samples: args.samples,
+            ..LayoutConfig::default()
+        },
+    );
+    let set = data.training_set();
+    if args.iters == 0 {
+        bail!("--iters 0: expected at least one step");
+    }
+    let config = TrainConfig {
+        iterations: args.iters,
+        batch_rays: args.batch_rays,
+        learning_rate: args.lr,
+        halve_every: args.halve_every,
+        seed: args.seed,
+        ..TrainConfig::default()
+    };
+    tracing::info!(bundle = %bundle.location(), rays = set.rays.len(), grid = ?layout.field.grid, "training");
+    let mut trainer = Trainer::new(
+        layout.field.clone(),
+        layout.grid,
+        layout.sampling,
+        config,
+        device,
+    );
+    let bar = crate::progress::bar(args.iters as u64, "train", "steps, loss");
+    let mut last = f32::NAN;
+    for _ in 0..args.iters {
+        last = trainer.step(&set);
+        bar.set_message(format!("{last:.4}"));
+        bar.inc(1);
+    }
+    bar.finish_and_clear();
+    let train_seconds = start.elapsed().as_secs_f64();
+
+    let inference = inference_device(&args.device)?;
+    let field = trainer.inference_field();
+    let truth_path = args
+        .truth
+        .clone()
+        .unwrap_or_else(|| truth_beside(&args.bundle));
+    let truth = if truth_path.is_file() {
+        Some(
+            Truth::read(&truth_path)
+                .with_context(|| format!("reading {}", truth_path.display()))?,
+        )
+    } else {
+        None
+    };
+    let noise_free = truth
+        .as_ref()
+        .and_then(|t| t.noise_free.as_ref())
+        .map(|nf| truth_path.parent().unwrap_or(Path::new("")).join(nf));
+    let quality = evaluate(&field, &layout, &data, noise_free.as_deref(), &inference)
+        .context("scoring the held-out frames")?;
+    // Pose error of the poses training used, against the simulator's exact ones.
+    let pose_error = truth
+        .as_ref()
+        .filter(|t| t.true_poses.len() == data.poses.len())
+        .map(|t| {
+            let n = data.poses.len() as f64;
+            let (mut dt, mut dr) = (0.0, 0.0);
+            for (p, tp) in data.poses.iter().zip(&t.true_poses) {
+                let (a, b) = p.difference(&tp.pose);
+                dt += a;
+                dr += b;
+            }
+            (1000.0 * dt / n, dr / n)
+        });
+    let meta = CheckpointMeta {
+        format: CHECKPOINT_FORMAT.into(),
+        sensor: data.sensor.clone(),
+        layout: layout.clone(),
+        slab: data.slab.clone(),
+        poses: data.poses.clone(),
+        amplitude_ref: data.amplitude_ref,
+        iterations: trainer.iteration(),
+        scan: bundle
+            .manifest()
+            .scan_id
+            .clone()
+            .unwrap_or_else(|| bundle.location()),
+    };
+    checkpoint::save(&args.out, &field, &meta)
+        .with_context(|| format!("writing the checkpoint to {}", args.out.display()))?;
+    let report = TrainReport {
+        seconds: train_seconds,
+        iterations: trainer.iteration(),
+        final_loss: last,
+        training_rays: set.rays.len(),
+        grid: layout.field.grid,
+        heldout_frames: quality.frames,
+        heldout_pixels: quality.pixels,
+        heldout_rel_error: quality.heldout_rel_error,
+        measurement_rel_error: quality.measurement_rel_error,
+        pose_error_mm: pose_error.map(|p| p.0),
+        pose_error_deg: pose_error.map(|p| p.1),
+        checkpoint: args.out.display().to_string(),
+    };
+    if args.json {
+        println!("{}", serde_json::to_string_pretty(&report)?);
+    } else {
+        println!(
+            "trained {} steps in {:.1} s; held-out error {:.3}{}; checkpoint {}",
+            report.iterations,
+            report.seconds,
+            report.heldout_rel_error,
+            report
+                .measurement_rel_error
+                .map(|m| format!(" (one measurement: {m:.3})"))
+                .unwrap_or_default(),
+            report.checkpoint
+        );
+    }
+    Ok(())
+}
+
+/// Arguments of `nirf render`.
+#[derive(Debug, Args)]
+pub struct RenderArgs {
+    /// A checkpoint directory from `nirf train`.
+    model: PathBuf,
+    /// The frame whose pose (and time code) to render.
+    #[arg(long, default_value_t = 0)]
+    frame: usize,
+    /// The PNG to write (amplitude preview of the rendered phase outputs).
+    #[arg(long)]
+    out: PathBuf,
+    /// Compute device: flex (CPU), cuda, wgpu.
+    #[arg(long, default_value = "flex")]
+    device: String,
+}
+
+/// Runs `nirf render`.
+pub fn run_render(args: RenderArgs) -> anyhow::Result<()> {
+    let device = inference_device(&args.device)?;
+    let (field, meta) = checkpoint::load(&args.model, &device)
+        .with_context(|| format!("loading {}", args.model.display()))?;
+    let Some(pose) = meta.poses.get(args.frame) else {
+        bail!(
+            "--frame {}: the field was trained on {} frames (0..{})",
+            args.frame,
+            meta.poses.len(),
+            meta.poses.len().saturating_sub(1)
+        );
+    };
+    let spec = &meta.sensor;
+    let (w, h) = (spec.width as usize, spec.height as usize);
+    // A frame trained on uses its own time code; a held-out one its nearest trained frame's.
+    let heldout = nirf_field::scan::heldout_frames(meta.poses.len());
+    let code = nirf_field::scan::time_code_frame(args.frame, &heldout, meta.poses.len()) as i64;
+    let mut rays = RayBatch::default();
+    let mut pixels = Vec::new();
+    for i in 0..w * h {
+        let (o, d) = pixel_ray(spec, pose, (i % w) as f64, (i / w) as f64);
+        let (ol, dl) = (meta.slab.to_local(&o), meta.slab.dir_to_local(&d));
+        if let Some((t0, t1)) = meta.slab.intersect_local(&ol, &dl) {
+            rays.push(
+                [ol.x as f32, ol.y as f32, ol.z as f32],
+                [dl.x as f32, dl.y as f32, dl.z as f32],
+                t0 as f32,
+                t1 as f32,
+                code,
+            );
+            pixels.push(i);
+        }
+    }
+    let (p1, p2) = render_counts(&field, &meta.layout, &rays, meta.amplitude_ref, &device);
+    let mut frame = PhaseFrame::zeros(spec.width, spec.height);
+    frame.valid.iter_mut().for_each(|v| *v = false);
+    for (j, &i) in pixels.iter().enumerate() {
+        frame.p1[i] = p1[j];
+        frame.p2[i] = p2[j];
+        frame.amplitude[i] = p1[j].hypot(p2[j]);
+        frame.valid[i] = true;
+    }
+    std::fs::write(&args.out, amplitude_preview(&frame).upscaled(2).to_png())
+        .with_context(|| format!("writing {}", args.out.display()))?;
+    println!(
+        "rendered frame {} ({} screen pixels) to {}",
+        args.frame,
+        pixels.len(),
+        args.out.display()
+    );
+    Ok(())
+}
