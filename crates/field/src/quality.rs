@@ -59,6 +59,13 @@ pub struct Quality {
     /// `|measured - truth| / |truth|`: what one noisy measurement achieves (none without a
     /// noise-free truth).
     pub measurement_rel_error: Option<f64>,
+    /// The held-out error over the plain panel: pixels whose truth amplitude is at most three
+    /// times the median (squared errors of the few bright highlight pixels dominate the total).
+    pub heldout_rel_error_plain: f64,
+    /// The held-out error over the brighter pixels (the highlight and its pattern).
+    pub heldout_rel_error_bright: f64,
+    /// Share of scored pixels that are bright.
+    pub bright_share: f64,
 }
 
 /// Scores the field on the held-out frames; `noise_free` is the folder of noise-free outputs.
@@ -70,6 +77,8 @@ pub fn evaluate(
     device: &Device,
 ) -> Result<Quality> {
     let (mut err, mut meas, mut norm, mut pixels) = (0.0f64, 0.0f64, 0.0f64, 0usize);
+    // (error, norm) over plain and bright pixels, split once the median is known.
+    let mut scored: Vec<(f64, f64)> = Vec::new();
     for &k in &data.heldout {
         let f = &data.frames[k];
         if f.rays.is_empty() {
@@ -96,7 +105,9 @@ pub fn evaluate(
                 None => (f.p1[j], f.p2[j]),
             };
             let (t1, t2) = (f64::from(t1), f64::from(t2));
-            err += (f64::from(r1[j]) - t1).powi(2) + (f64::from(r2[j]) - t2).powi(2);
+            let e = (f64::from(r1[j]) - t1).powi(2) + (f64::from(r2[j]) - t2).powi(2);
+            err += e;
+            scored.push((e, t1 * t1 + t2 * t2));
             meas += (f64::from(f.p1[j]) - t1).powi(2) + (f64::from(f.p2[j]) - t2).powi(2);
             norm += t1 * t1 + t2 * t2;
             pixels += 1;
@@ -107,7 +118,21 @@ pub fn evaluate(
             "no held-out screen pixels to score".into(),
         ));
     }
+    let mut sizes: Vec<f64> = scored.iter().map(|s| s.1).collect();
+    sizes.sort_by(f64::total_cmp);
+    let bright_norm = 9.0 * sizes[sizes.len() / 2];
+    let split = |bright: bool| {
+        let (e, n) = scored
+            .iter()
+            .filter(|s| (s.1 > bright_norm) == bright)
+            .fold((0.0, 0.0), |acc, s| (acc.0 + s.0, acc.1 + s.1));
+        if n > 0.0 { (e / n).sqrt() } else { 0.0 }
+    };
     Ok(Quality {
+        heldout_rel_error_plain: split(false),
+        heldout_rel_error_bright: split(true),
+        bright_share: scored.iter().filter(|s| s.1 > bright_norm).count() as f64
+            / scored.len() as f64,
         frames: data.heldout.len(),
         pixels,
         heldout_rel_error: (err / norm).sqrt(),

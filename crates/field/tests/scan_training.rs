@@ -102,6 +102,16 @@ fn a_short_training_on_a_simulated_scan_is_scored_and_checkpointed() {
         measurement > 0.01 && measurement < 0.5,
         "measurement error {measurement}"
     );
+    // The split by brightness: the total lies between its parts, and bright pixels are few.
+    let (lo, hi) = (
+        q.heldout_rel_error_plain.min(q.heldout_rel_error_bright),
+        q.heldout_rel_error_plain.max(q.heldout_rel_error_bright),
+    );
+    assert!(
+        lo - 1e-12 <= q.heldout_rel_error && q.heldout_rel_error <= hi + 1e-12,
+        "{q:?}"
+    );
+    assert!(q.bright_share > 0.0 && q.bright_share < 0.5, "{q:?}");
     // Training must bring the held-out frames clearly closer to the truth than the field it
     // started from (the quality targets are measured by `nirf train`, not here).
     let before = evaluate(
