@@ -38,6 +38,10 @@ pub struct TrainConfig {
     /// Weight of the penalty on the time-dependent part's blend weight, so that the static
     /// field explains what it can and the time codes only what moves.
     pub blend_penalty: f64,
+    /// Each ray's squared error is divided by `|measured|^2 + floor^2` (training units, where
+    /// the median amplitude is 1), so that the few pixels near a highlight, 10-100 times the
+    /// panel, do not drown the plain panel. `None`: plain squared error.
+    pub relative_floor: Option<f64>,
 }
 
 impl Default for TrainConfig {
@@ -49,6 +53,7 @@ impl Default for TrainConfig {
             halve_every: 5000,
             seed: 0,
             blend_penalty: 0.01,
+            relative_floor: Some(0.3),
         }
     }
 }
@@ -142,7 +147,15 @@ impl Trainer {
         );
         let y1 = Tensor::<1>::from_data(TensorData::new(y1, [b]), &self.device);
         let y2 = Tensor::<1>::from_data(TensorData::new(y2, [b]), &self.device);
-        let data = phase_loss(out.p1, out.p2, y1, y2);
+        let data = match self.config.relative_floor {
+            None => phase_loss(out.p1, out.p2, y1, y2),
+            Some(floor) => {
+                let weight = (y1.clone().powf_scalar(2.0) + y2.clone().powf_scalar(2.0))
+                    .add_scalar(floor * floor)
+                    .recip();
+                (((out.p1 - y1).powf_scalar(2.0) + (out.p2 - y2).powf_scalar(2.0)) * weight).mean()
+            }
+        };
         let loss = data.clone() + out.blend.mean().mul_scalar(self.config.blend_penalty);
         let grads = GradientsParams::from_grads(loss.backward(), &self.field);
         let lr = self.config.learning_rate_at(self.iteration);

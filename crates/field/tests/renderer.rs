@@ -239,6 +239,7 @@ fn a_short_training_converges_predicts_an_unseen_view_and_finds_the_plane() {
         halve_every: iters / 2,
         seed: 1,
         blend_penalty: 0.01,
+        relative_floor: None,
     };
     let mut trainer = Trainer::new(cfg.clone(), grid, sampling, train, device.clone());
     let first: f32 = (0..5).map(|_| trainer.step(&set)).sum::<f32>() / 5.0;

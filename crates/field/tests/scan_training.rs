@@ -62,6 +62,7 @@ fn train(iterations: usize) -> Trained {
         halve_every: iterations / 2,
         seed: 2,
         blend_penalty: 0.01,
+        relative_floor: Some(0.3),
     };
     let mut trainer = Trainer::new(
         layout.field.clone(),
@@ -113,7 +114,9 @@ fn a_short_training_on_a_simulated_scan_is_scored_and_checkpointed() {
     );
     assert!(q.bright_share > 0.0 && q.bright_share < 0.5, "{q:?}");
     // Training must bring the held-out frames clearly closer to the truth than the field it
-    // started from (the quality targets are measured by `nirf train`, not here).
+    // started from: on the plain panel, which the balanced loss fits (and where a camera's
+    // return sits), by a large factor, and overall. The quality targets are measured by
+    // `nirf train`, not here.
     let before = evaluate(
         &t.untrained,
         &t.layout,
@@ -124,8 +127,14 @@ fn a_short_training_on_a_simulated_scan_is_scored_and_checkpointed() {
     .expect("scored");
     eprintln!("untrained: {before:?}");
     assert!(
-        q.heldout_rel_error < 0.8 * before.heldout_rel_error,
-        "held-out error {} after, {} before",
+        q.heldout_rel_error_plain < 0.6 * before.heldout_rel_error_plain,
+        "plain panel: {} after, {} before",
+        q.heldout_rel_error_plain,
+        before.heldout_rel_error_plain
+    );
+    assert!(
+        q.heldout_rel_error < before.heldout_rel_error,
+        "{} after, {} before",
         q.heldout_rel_error,
         before.heldout_rel_error
     );
