@@ -9,8 +9,7 @@ use serde::Serialize;
 
 use crate::error::{FieldError, Result};
 use crate::model::NirfField;
-use crate::query::query_rays;
-use crate::render::RayBatch;
+use crate::render::{RayBatch, render};
 use crate::scan::{FieldLayout, ScanData};
 
 /// Rays rendered per chunk.
@@ -31,17 +30,19 @@ pub fn render_counts(
     let all: Vec<usize> = (0..rays.len()).collect();
     for chunk in all.chunks(CHUNK) {
         let batch = rays.select(chunk);
-        for profile in query_rays(
+        // Only the phase outputs are read back, not every sample's opacity and reflectance.
+        let out = render(
             field,
             &layout.field,
             &layout.grid,
             &layout.sampling,
             &batch,
+            None,
             device,
-        ) {
-            p1.push(profile.p1 * amplitude_ref);
-            p2.push(profile.p2 * amplitude_ref);
-        }
+        );
+        let read = |t: Tensor<1>| t.into_data().try_to_vec::<f32>().unwrap_or_default();
+        p1.extend(read(out.p1).into_iter().map(|v| v * amplitude_ref));
+        p2.extend(read(out.p2).into_iter().map(|v| v * amplitude_ref));
     }
     (p1, p2)
 }

@@ -10,7 +10,7 @@ use serde::{Deserialize, Serialize};
 use crate::error::{FieldError, Result};
 use crate::model::{FieldConfig, SurfacePrior};
 use crate::render::{GridPlacement, RayBatch, Sampling};
-use crate::slab::{ScreenSlab, SlabConfig, pixel_ray};
+use crate::slab::{ScreenSlab, SlabConfig};
 use crate::training::TrainingSet;
 
 /// The rays of one frame that cross the slab.
@@ -82,7 +82,6 @@ impl ScanData {
             .collect::<std::result::Result<_, _>>()?;
         let spec = bundle.sensor().clone();
         let slab = ScreenSlab::estimate(&spec, &phase, &poses, slab_config)?;
-        let w = spec.width as usize;
         let mut frames = Vec::with_capacity(phase.len());
         let mut amps = Vec::new();
         let heldout = heldout_frames(phase.len());
@@ -98,32 +97,23 @@ impl ScanData {
                 if !frame.valid[i] || frame.saturated[i] {
                     continue;
                 }
-                let (o, d) = pixel_ray(&spec, pose, (i % w) as f64, (i / w) as f64);
-                let (ol, dl) = (slab.to_local(&o), slab.dir_to_local(&d));
-                let Some((t0, t1)) = slab.intersect_local(&ol, &dl) else {
+                let Some(ray) = slab.pixel_ray_local(&spec, pose, i) else {
                     continue;
                 };
                 // Only rays that meet the screen itself (the slab less its margin): through
                 // the margin a ray sees the wall behind, which the slab cannot hold.
-                let tz = -ol.z / dl.z;
-                let (cx, cy) = (ol.x + dl.x * tz, ol.y + dl.y * tz);
                 let m = slab_config.margin_m;
-                if tz <= 0.0
-                    || cx < slab.min[0] + m
-                    || cx > slab.max[0] - m
-                    || cy < slab.min[1] + m
-                    || cy > slab.max[1] - m
-                {
+                let on_screen = ray.surface_crossing().is_some_and(|(cx, cy)| {
+                    cx >= slab.min[0] + m
+                        && cx <= slab.max[0] - m
+                        && cy >= slab.min[1] + m
+                        && cy <= slab.max[1] - m
+                });
+                if !on_screen {
                     continue;
                 }
                 fr.pixels.push(i as u32);
-                fr.rays.push(
-                    [ol.x as f32, ol.y as f32, ol.z as f32],
-                    [dl.x as f32, dl.y as f32, dl.z as f32],
-                    t0 as f32,
-                    t1 as f32,
-                    code,
-                );
+                ray.push_into(&mut fr.rays, code);
                 fr.p1.push(frame.p1[i]);
                 fr.p2.push(frame.p2[i]);
                 if !heldout.contains(&k) {
@@ -159,13 +149,11 @@ impl ScanData {
             .iter()
             .filter(|f| !self.heldout.contains(&f.frame))
         {
-            let all: Vec<usize> = (0..f.rays.len()).collect();
-            let rays = f.rays.select(&all);
-            set.rays.origins.extend(rays.origins);
-            set.rays.dirs.extend(rays.dirs);
-            set.rays.t_near.extend(rays.t_near);
-            set.rays.t_far.extend(rays.t_far);
-            set.rays.frame.extend(rays.frame);
+            set.rays.origins.extend_from_slice(&f.rays.origins);
+            set.rays.dirs.extend_from_slice(&f.rays.dirs);
+            set.rays.t_near.extend_from_slice(&f.rays.t_near);
+            set.rays.t_far.extend_from_slice(&f.rays.t_far);
+            set.rays.frame.extend_from_slice(&f.rays.frame);
             set.p1.extend(f.p1.iter().map(|v| v / self.amplitude_ref));
             set.p2.extend(f.p2.iter().map(|v| v / self.amplitude_ref));
         }

@@ -69,6 +69,44 @@ impl Default for SlabConfig {
     }
 }
 
+/// A pixel's ray in the slab's local frame, and where it enters and leaves the box.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SlabRay {
+    /// Origin (the sensor), local metres.
+    pub origin: Vector3<f64>,
+    /// Unit direction, local frame.
+    pub dir: Vector3<f64>,
+    /// Entry distance, metres.
+    pub t_near: f64,
+    /// Exit distance, metres.
+    pub t_far: f64,
+}
+
+impl SlabRay {
+    /// Appends this ray to `batch` with time code `frame`.
+    pub fn push_into(&self, batch: &mut crate::render::RayBatch, frame: i64) {
+        let (o, d) = (self.origin, self.dir);
+        batch.push(
+            [o.x as f32, o.y as f32, o.z as f32],
+            [d.x as f32, d.y as f32, d.z as f32],
+            self.t_near as f32,
+            self.t_far as f32,
+            frame,
+        );
+    }
+
+    /// Where the ray crosses the surface `z = 0` (local x, y), if ahead of the sensor.
+    pub fn surface_crossing(&self) -> Option<(f64, f64)> {
+        let t = -self.origin.z / self.dir.z;
+        (t > 0.0).then(|| {
+            (
+                self.origin.x + self.dir.x * t,
+                self.origin.y + self.dir.y * t,
+            )
+        })
+    }
+}
+
 /// The world-frame ray through pixel `(u, v)` from `pose`: origin and unit direction.
 pub fn pixel_ray(spec: &SensorSpec, pose: &Pose, u: f64, v: f64) -> (Vector3<f64>, Vector3<f64>) {
     let rc = spec.intrinsics.ray_camera(u, v);
@@ -236,6 +274,21 @@ fn scaled_residual(q: &ScreenPoint, origin: &Vector3<f64>, normal: &Vector3<f64>
 }
 
 impl ScreenSlab {
+    /// The ray of pixel index `pixel` (`v * width + u`) from `pose`, in the slab's frame, if it
+    /// crosses the box.
+    pub fn pixel_ray_local(&self, spec: &SensorSpec, pose: &Pose, pixel: usize) -> Option<SlabRay> {
+        let w = spec.width as usize;
+        let (o, d) = pixel_ray(spec, pose, (pixel % w) as f64, (pixel / w) as f64);
+        let (origin, dir) = (self.to_local(&o), self.dir_to_local(&d));
+        let (t_near, t_far) = self.intersect_local(&origin, &dir)?;
+        Some(SlabRay {
+            origin,
+            dir,
+            t_near,
+            t_far,
+        })
+    }
+
     /// Finds the screen in the frames (outline in amplitude, plane in depth) and builds the
     /// slab around it. `poses` are the frames' sensor poses.
     pub fn estimate(

@@ -74,14 +74,17 @@ impl TapFrame {
         }
     }
 
-    /// The share of pixels with at least one saturated tap.
-    pub fn saturated_share(&self) -> f64 {
-        let count = self
-            .taps
+    /// The number of pixels with at least one saturated tap.
+    pub fn saturated_count(&self) -> usize {
+        self.taps
             .iter()
             .filter(|t| t.iter().any(|&h| h >= self.full_scale))
-            .count();
-        count as f64 / self.taps.len().max(1) as f64
+            .count()
+    }
+
+    /// The share of pixels with at least one saturated tap.
+    pub fn saturated_share(&self) -> f64 {
+        self.saturated_count() as f64 / self.taps.len().max(1) as f64
     }
 }
 

@@ -270,11 +270,7 @@ impl Simulator {
                     let f = &self.trajectory[k];
                     let signal = self.render_signal(&f.pose, f.time_s);
                     let taps = self.noisy_of(&signal, k);
-                    let saturated = taps
-                        .taps
-                        .iter()
-                        .filter(|t| t.iter().any(|&h| h >= taps.full_scale))
-                        .count();
+                    let saturated = taps.saturated_count();
                     let pose = self.config.write_poses.then(|| self.tracked[k]);
                     let bytes = crate::bundle::encoding::encode(
                         self.config.encoding,

@@ -139,7 +139,6 @@ fn the_camera_is_masked_in_the_specular_cone_and_visible_in_the_side_lobes() {
     let target = scene.camera_position(&scene.cameras[0]);
     let ratio = |azimuth: f64| {
         let pose = pose_around(Vector3::new(target.x, target.y, 0.0), 0.6, azimuth);
-        let all = render(&scene, Phenomena::default(), &pose);
         let rest = render(
             &scene,
             Phenomena {
@@ -157,7 +156,6 @@ fn the_camera_is_masked_in_the_specular_cone_and_visible_in_the_side_lobes() {
             &pose,
         );
         let idx = argmax(&cam);
-        let _ = all;
         amplitude(&cam, idx) / amplitude(&rest, idx)
     };
     let head_on = ratio(0.0);

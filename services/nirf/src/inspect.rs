@@ -108,10 +108,9 @@ pub fn run(args: InspectArgs) -> anyhow::Result<()> {
             .read_frame(k)
             .with_context(|| format!("reading frame {k} of {}", bundle.location()))?;
         if let nirf_tof::FrameData::Taps(t) = &data {
-            let share = t.saturated_share();
-            saturated += (share * t.taps.len() as f64).round() as usize;
+            saturated += t.saturated_count();
             if k == args.frame {
-                frame_sat = Some(share);
+                frame_sat = Some(t.saturated_share());
             }
         }
         if k == args.frame {

@@ -10,7 +10,7 @@ use nirf_field::device::{inference_device, training_device};
 use nirf_field::quality::{evaluate, render_counts};
 use nirf_field::render::RayBatch;
 use nirf_field::scan::{FieldLayout, LayoutConfig, ScanData};
-use nirf_field::slab::{SlabConfig, pixel_ray};
+use nirf_field::slab::SlabConfig;
 use nirf_field::training::{TrainConfig, Trainer};
 use nirf_tof::preview::amplitude_preview;
 use nirf_tof::truth::Truth;
@@ -251,16 +251,8 @@ pub fn run_render(args: RenderArgs) -> anyhow::Result<()> {
     let mut rays = RayBatch::default();
     let mut pixels = Vec::new();
     for i in 0..w * h {
-        let (o, d) = pixel_ray(spec, pose, (i % w) as f64, (i / w) as f64);
-        let (ol, dl) = (meta.slab.to_local(&o), meta.slab.dir_to_local(&d));
-        if let Some((t0, t1)) = meta.slab.intersect_local(&ol, &dl) {
-            rays.push(
-                [ol.x as f32, ol.y as f32, ol.z as f32],
-                [dl.x as f32, dl.y as f32, dl.z as f32],
-                t0 as f32,
-                t1 as f32,
-                code,
-            );
+        if let Some(ray) = meta.slab.pixel_ray_local(spec, pose, i) {
+            ray.push_into(&mut rays, code);
             pixels.push(i);
         }
     }
