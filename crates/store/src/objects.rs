@@ -1,0 +1,278 @@
+//! Frame payloads in an object store: a local directory by default, S3 (or any S3-compatible
+//! server) at scale, memory in tests.
+//!
+//! Keys are `tenants/{tenant}/scans/{scan}/frames/{index:06}.frame`. Writes are idempotent:
+//! storing the same bytes under a key twice is one object; other bytes under a taken key are a
+//! conflict, and the stored object is left as it was.
+
+use std::sync::Arc;
+
+use bytes::Bytes;
+use object_store::aws::AmazonS3Builder;
+use object_store::local::LocalFileSystem;
+use object_store::memory::InMemory;
+use object_store::path::Path;
+use object_store::{ObjectStore, ObjectStoreExt, PutPayload};
+use serde::{Deserialize, Serialize};
+
+use crate::error::{StoreError, StoreResult};
+use crate::model::payload_checksum;
+
+/// Object store settings (`[objects]`, `NIRF__OBJECTS__*`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ObjectStoreConfig {
+    /// `file:///abs/dir`, a plain directory path, `memory://`, or `s3://bucket[/prefix]`.
+    pub url: String,
+    /// S3 endpoint for S3-compatible servers (for example `http://127.0.0.1:9000`); AWS when unset.
+    pub s3_endpoint: Option<String>,
+    /// S3 region; `AWS_REGION` or `us-east-1` when unset.
+    pub s3_region: Option<String>,
+    /// Path-style requests (`endpoint/bucket/key`), which most S3-compatible servers need.
+    pub s3_path_style: bool,
+    /// Allow plain HTTP to the endpoint (local servers only).
+    pub s3_allow_http: bool,
+}
+
+impl Default for ObjectStoreConfig {
+    fn default() -> Self {
+        ObjectStoreConfig {
+            url: "nirf-data/objects".into(),
+            s3_endpoint: None,
+            s3_region: None,
+            s3_path_style: true,
+            s3_allow_http: false,
+        }
+    }
+}
+
+/// What a put did.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum PutOutcome {
+    /// A new object.
+    Created,
+    /// The same bytes were already stored.
+    AlreadyPresent,
+}
+
+/// The frame store.
+#[derive(Debug, Clone)]
+pub struct FrameObjects {
+    store: Arc<dyn ObjectStore>,
+    prefix: Path,
+    description: String,
+}
+
+impl FrameObjects {
+    /// Opens the store a config names. S3 credentials come from the environment
+    /// (`AWS_ACCESS_KEY_ID`, `AWS_SECRET_ACCESS_KEY`, `AWS_SESSION_TOKEN`) and are never logged.
+    pub fn open(config: &ObjectStoreConfig) -> StoreResult<FrameObjects> {
+        let bad = |message: String| StoreError::Config {
+            what: "objects.url",
+            message,
+        };
+        let url = config.url.trim();
+        if url == "memory://" || url == "memory:" {
+            return Ok(FrameObjects::in_memory());
+        }
+        if let Some(rest) = url.strip_prefix("s3://") {
+            let (bucket, prefix) = rest.split_once('/').unwrap_or((rest, ""));
+            if bucket.is_empty() {
+                return Err(bad(format!(
+                    "{url:?}: no bucket, expected s3://bucket[/prefix]"
+                )));
+            }
+            // TLS through rustls needs a process-wide crypto provider. ring is the one linked (it
+            // builds without cmake, unlike aws-lc); it lacks post-quantum key exchange.
+            #[allow(deprecated)]
+            let _ = rustls::crypto::ring::default_provider().install_default();
+            let mut builder = AmazonS3Builder::from_env()
+                .with_bucket_name(bucket)
+                .with_virtual_hosted_style_request(!config.s3_path_style)
+                .with_allow_http(config.s3_allow_http);
+            let region = config
+                .s3_region
+                .clone()
+                .or_else(|| std::env::var("AWS_REGION").ok())
+                .unwrap_or_else(|| "us-east-1".into());
+            builder = builder.with_region(region);
+            if let Some(endpoint) = &config.s3_endpoint {
+                builder = builder.with_endpoint(endpoint);
+            }
+            let store = builder
+                .build()
+                .map_err(|e| bad(format!("cannot open {url:?}: {e}")))?;
+            return Ok(FrameObjects {
+                store: Arc::new(store),
+                prefix: Path::from(prefix),
+                description: url.to_string(),
+            });
+        }
+        let dir = url.strip_prefix("file://").unwrap_or(url);
+        if dir.is_empty() || dir.contains("://") {
+            return Err(bad(format!(
+                "{url:?}: expected a directory, file:///dir, memory:// or s3://bucket[/prefix]"
+            )));
+        }
+        std::fs::create_dir_all(dir).map_err(|e| bad(format!("cannot create {dir}: {e}")))?;
+        let store = LocalFileSystem::new_with_prefix(dir)
+            .map_err(|e| bad(format!("cannot open {dir}: {e}")))?;
+        Ok(FrameObjects {
+            store: Arc::new(store),
+            prefix: Path::default(),
+            description: format!("file://{dir}"),
+        })
+    }
+
+    /// An empty in-memory store.
+    pub fn in_memory() -> FrameObjects {
+        FrameObjects {
+            store: Arc::new(InMemory::new()),
+            prefix: Path::default(),
+            description: "memory://".into(),
+        }
+    }
+
+    /// Where the store is, for logs (no credentials).
+    pub fn describe(&self) -> &str {
+        &self.description
+    }
+
+    /// The key of a frame.
+    pub fn frame_key(tenant_id: i64, scan_id: i64, frame_index: i64) -> String {
+        format!("tenants/{tenant_id}/scans/{scan_id}/frames/{frame_index:06}.frame")
+    }
+
+    fn path(&self, key: &str) -> Path {
+        let mut path = self.prefix.clone();
+        for part in key.split('/') {
+            path = path.join(part);
+        }
+        path
+    }
+
+    fn object_err(key: &str) -> impl Fn(object_store::Error) -> StoreError + '_ {
+        move |source| StoreError::Object {
+            key: key.to_string(),
+            source,
+        }
+    }
+
+    /// Stores bytes under `key` once: the same bytes again are [`PutOutcome::AlreadyPresent`],
+    /// other bytes are a conflict and leave the stored object untouched.
+    pub async fn put_once(&self, key: &str, bytes: Bytes) -> StoreResult<PutOutcome> {
+        let path = self.path(key);
+        match self.store.get(&path).await {
+            Ok(existing) => {
+                let stored = existing.bytes().await.map_err(Self::object_err(key))?;
+                if stored == bytes {
+                    return Ok(PutOutcome::AlreadyPresent);
+                }
+                return Err(StoreError::Conflict(format!(
+                    "object {key} is already stored with other bytes (checksum {}, this one {})",
+                    payload_checksum(&stored),
+                    payload_checksum(&bytes)
+                )));
+            }
+            Err(object_store::Error::NotFound { .. }) => {}
+            Err(e) => return Err(Self::object_err(key)(e)),
+        }
+        self.store
+            .put(&path, PutPayload::from(bytes))
+            .await
+            .map_err(Self::object_err(key))?;
+        Ok(PutOutcome::Created)
+    }
+
+    /// Reads an object.
+    pub async fn get(&self, key: &str) -> StoreResult<Bytes> {
+        match self.store.get(&self.path(key)).await {
+            Ok(got) => got.bytes().await.map_err(Self::object_err(key)),
+            Err(object_store::Error::NotFound { .. }) => Err(StoreError::NotFound {
+                kind: "object",
+                id: key.to_string(),
+            }),
+            Err(e) => Err(Self::object_err(key)(e)),
+        }
+    }
+
+    /// Whether an object exists.
+    pub async fn exists(&self, key: &str) -> StoreResult<bool> {
+        match self.store.head(&self.path(key)).await {
+            Ok(_) => Ok(true),
+            Err(object_store::Error::NotFound { .. }) => Ok(false),
+            Err(e) => Err(Self::object_err(key)(e)),
+        }
+    }
+
+    /// Deletes an object (absent is fine).
+    pub async fn delete(&self, key: &str) -> StoreResult<()> {
+        match self.store.delete(&self.path(key)).await {
+            Ok(()) | Err(object_store::Error::NotFound { .. }) => Ok(()),
+            Err(e) => Err(Self::object_err(key)(e)),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[tokio::test]
+    async fn memory_and_directory_stores_put_once() {
+        let dir = tempfile::tempdir().expect("tempdir");
+        let local = FrameObjects::open(&ObjectStoreConfig {
+            url: dir.path().join("objects").display().to_string(),
+            ..ObjectStoreConfig::default()
+        })
+        .expect("open dir");
+        for store in [FrameObjects::in_memory(), local] {
+            let key = FrameObjects::frame_key(1, 2, 3);
+            assert_eq!(key, "tenants/1/scans/2/frames/000003.frame");
+            let a = Bytes::from_static(b"frame bytes");
+            assert_eq!(
+                store.put_once(&key, a.clone()).await.expect("put"),
+                PutOutcome::Created
+            );
+            assert_eq!(
+                store.put_once(&key, a.clone()).await.expect("put"),
+                PutOutcome::AlreadyPresent
+            );
+            let err = store
+                .put_once(&key, Bytes::from_static(b"other"))
+                .await
+                .expect_err("conflict");
+            assert!(
+                err.to_string().contains("already stored with other bytes"),
+                "{err}"
+            );
+            assert_eq!(
+                store.get(&key).await.expect("get"),
+                a,
+                "{}",
+                store.describe()
+            );
+            assert!(matches!(
+                store.get("tenants/1/none").await,
+                Err(StoreError::NotFound { .. })
+            ));
+        }
+        assert!(
+            dir.path()
+                .join("objects/tenants/1/scans/2/frames/000003.frame")
+                .exists()
+        );
+    }
+
+    #[test]
+    fn bad_urls_are_named() {
+        for url in ["s3://", "ftp://host/x", ""] {
+            let err = FrameObjects::open(&ObjectStoreConfig {
+                url: url.into(),
+                ..ObjectStoreConfig::default()
+            })
+            .expect_err(url);
+            assert!(err.to_string().contains("objects.url"), "{err}");
+        }
+    }
+}
