@@ -15,10 +15,12 @@
 //! - [`scan`]: a bundle made ready for training, and the field's layout over its slab;
 //! - [`quality`]: held-out frames scored against the noise-free truth;
 //! - [`checkpoint`]: trained fields saved and loaded, with a format version;
+//! - [`density`]: the opacity grid, for meshes and volume views;
 //! - [`device`]: compute devices by name;
 //! - [`error`]: the errors, [`FieldError`].
 
 pub mod checkpoint;
+pub mod density;
 pub mod device;
 pub mod error;
 pub mod model;
@@ -32,3 +34,58 @@ pub mod training;
 pub use error::{FieldError, Result};
 pub use model::{FieldConfig, NirfField};
 pub use slab::ScreenSlab;
+
+#[cfg(test)]
+mod density_tests {
+    use crate::density::density_grid;
+    use crate::model::{FieldConfig, SurfacePrior};
+    use crate::render::{GridPlacement, Sampling};
+    use crate::scan::FieldLayout;
+
+    #[test]
+    fn density_grid_holds_the_surface_sheet_where_the_field_starts_it() {
+        let field = FieldConfig {
+            grid: [6, 5, 8],
+            features: 4,
+            hidden: 8,
+            time_code: 2,
+            dir_octaves: 1,
+            frames: 3,
+            empty_raw_opacity: -6.0,
+            surface: Some(SurfacePrior {
+                z_index: 5.0,
+                raw_opacity: 2.0,
+            }),
+        };
+        let layout = FieldLayout {
+            grid: GridPlacement {
+                min: [-0.03, -0.025, -0.01],
+                cell: [0.01, 0.01, 0.0025],
+            },
+            sampling: Sampling {
+                samples: 16,
+                sigma_scale: 100.0,
+                modulation_hz: 20e6,
+            },
+            field: field.clone(),
+        };
+        let device = crate::device::inference_device("flex").expect("flex");
+        let f = field.init(&device, 3);
+        let d = density_grid(&f, &layout).expect("density");
+        assert_eq!(d.sigma.len(), 6 * 5 * 8);
+        assert!((d.origin[2] - (-0.01 + 0.00125)).abs() < 1e-12);
+        for (x, y) in [(0, 0), (3, 2), (5, 4)] {
+            let column: Vec<f32> = (0..8).map(|z| d.at(x, y, z)).collect();
+            let peak = column
+                .iter()
+                .enumerate()
+                .max_by(|a, b| a.1.total_cmp(b.1))
+                .map(|p| p.0);
+            assert_eq!(peak, Some(5), "{column:?}");
+            // softplus(2) * 100 = 212.7 at the sheet, softplus(-6) * 100 = 0.25 elsewhere.
+            assert!((column[5] - 212.7).abs() < 15.0, "{}", column[5]);
+            assert!(column[0] < 1.0, "{}", column[0]);
+        }
+        assert!(d.quantile(0.5) < 1.0 && d.quantile(1.0) > 150.0);
+    }
+}

@@ -19,7 +19,7 @@ use crate::error::{StoreError, StoreResult};
 use crate::model::payload_checksum;
 
 /// Object store settings (`[objects]`, `NIRF__OBJECTS__*`).
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct ObjectStoreConfig {
     /// `file:///abs/dir`, a plain directory path, `memory://`, or `s3://bucket[/prefix]`.
@@ -32,6 +32,27 @@ pub struct ObjectStoreConfig {
     pub s3_path_style: bool,
     /// Allow plain HTTP to the endpoint (local servers only).
     pub s3_allow_http: bool,
+    /// S3 access key id; `AWS_ACCESS_KEY_ID` when unset.
+    pub s3_access_key_id: Option<String>,
+    /// S3 secret key; `AWS_SECRET_ACCESS_KEY` when unset. Never logged or printed.
+    pub s3_secret_access_key: Option<String>,
+}
+
+impl std::fmt::Debug for ObjectStoreConfig {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("ObjectStoreConfig")
+            .field("url", &self.url)
+            .field("s3_endpoint", &self.s3_endpoint)
+            .field("s3_region", &self.s3_region)
+            .field("s3_path_style", &self.s3_path_style)
+            .field("s3_allow_http", &self.s3_allow_http)
+            .field("s3_access_key_id", &self.s3_access_key_id)
+            .field(
+                "s3_secret_access_key",
+                &self.s3_secret_access_key.as_ref().map(|_| "<redacted>"),
+            )
+            .finish()
+    }
 }
 
 impl Default for ObjectStoreConfig {
@@ -42,6 +63,8 @@ impl Default for ObjectStoreConfig {
             s3_region: None,
             s3_path_style: true,
             s3_allow_http: false,
+            s3_access_key_id: None,
+            s3_secret_access_key: None,
         }
     }
 }
@@ -96,6 +119,12 @@ impl FrameObjects {
                 .or_else(|| std::env::var("AWS_REGION").ok())
                 .unwrap_or_else(|| "us-east-1".into());
             builder = builder.with_region(region);
+            if let Some(key) = &config.s3_access_key_id {
+                builder = builder.with_access_key_id(key);
+            }
+            if let Some(secret) = &config.s3_secret_access_key {
+                builder = builder.with_secret_access_key(secret);
+            }
             if let Some(endpoint) = &config.s3_endpoint {
                 builder = builder.with_endpoint(endpoint);
             }
@@ -262,6 +291,15 @@ mod tests {
                 .join("objects/tenants/1/scans/2/frames/000003.frame")
                 .exists()
         );
+    }
+
+    #[test]
+    fn debug_output_hides_the_secret_key() {
+        let config = ObjectStoreConfig {
+            s3_secret_access_key: Some("wJalrXUtnFEMI".into()),
+            ..ObjectStoreConfig::default()
+        };
+        assert!(!format!("{config:?}").contains("wJalrXUtnFEMI"));
     }
 
     #[test]

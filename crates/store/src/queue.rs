@@ -249,6 +249,18 @@ pub struct StageDepth {
     pub running: i64,
 }
 
+/// The PostgreSQL query a KEDA `postgresql` scaler runs to size the workers of one stage: jobs
+/// of that stage ready now or running (one number, from the same partial indexes the queue
+/// uses).
+pub fn keda_depth_query(stage: Stage) -> String {
+    format!(
+        "SELECT COUNT(*) FROM jobs WHERE stage = '{}' AND \
+         ((state = 'queued' AND run_at_ms <= CAST(EXTRACT(EPOCH FROM clock_timestamp()) * 1000 AS BIGINT)) \
+          OR state = 'running')",
+        stage.as_str()
+    )
+}
+
 /// Retry policy and lease settings.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]

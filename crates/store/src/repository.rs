@@ -101,6 +101,8 @@ pub trait ScanRepository: Send + Sync {
 pub trait JobQueue: Send + Sync {
     /// Enqueues a job for the principal's tenant (deduplicated on its key). Needs `jobs:read`.
     async fn enqueue(&self, p: &Principal, job: &NewJob) -> StoreResult<Enqueued>;
+    /// Enqueues many jobs in one transaction (all or none), audited as one row.
+    async fn enqueue_batch(&self, p: &Principal, jobs: &[NewJob]) -> StoreResult<Vec<Enqueued>>;
     /// Claims up to `limit` ready jobs of `stages` for worker `owner`. Expired leases are put
     /// back first (or made dead when their attempts are used up).
     async fn claim(&self, owner: &str, stages: &[Stage], limit: i64) -> StoreResult<Vec<Lease>>;
@@ -110,6 +112,13 @@ pub trait JobQueue: Send + Sync {
     async fn report_progress(&self, lease: &Lease, progress: f64) -> StoreResult<()>;
     /// Completes a job, writes its output and enqueues the next stage, all in one transaction.
     async fn complete(&self, lease: &Lease, output: StageOutput) -> StoreResult<Option<Enqueued>>;
+    /// Completes many jobs that produced nothing for the database in one transaction (the
+    /// batch completion of River and Oban): one result per lease, in order, `LeaseLost` for
+    /// those no longer held, the rest completed and their next stages enqueued.
+    async fn complete_batch(
+        &self,
+        leases: &[Lease],
+    ) -> StoreResult<Vec<StoreResult<Option<Enqueued>>>>;
     /// Fails an attempt: retried after a backoff, or dead after the last attempt.
     async fn fail(&self, lease: &Lease, error: &str) -> StoreResult<FailOutcome>;
     /// One job of the tenant. Needs `jobs:read`.

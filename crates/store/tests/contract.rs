@@ -508,22 +508,30 @@ async fn scans_open_once_take_frames_once_and_commit_checked(store: &SqlStore) {
 async fn concurrent_workers_complete_every_job_exactly_once(store: &SqlStore) {
     let f = fixture(store, "acme").await;
     let jobs = 240;
-    for i in 0..jobs {
-        store
-            .enqueue(
-                &f.admin,
-                &NewJob {
-                    stage: Stage::Mesh,
-                    scan_id: None,
-                    payload: serde_json::json!({ "n": i }),
-                    dedupe_key: None,
-                    max_attempts: None,
-                    delay_ms: 0,
-                },
-            )
-            .await
-            .expect("enqueue");
-    }
+    let batch: Vec<NewJob> = (0..jobs)
+        .map(|i| NewJob {
+            stage: Stage::Mesh,
+            scan_id: None,
+            payload: serde_json::json!({ "n": i }),
+            dedupe_key: Some(format!("bench-{}", i % (jobs - 10))),
+            max_attempts: None,
+            delay_ms: 0,
+        })
+        .collect();
+    let enqueued = store
+        .enqueue_batch(&f.admin, &batch)
+        .await
+        .expect("enqueue");
+    // The last ten reuse the first ten keys: duplicates, not new jobs.
+    let jobs = jobs - 10;
+    assert_eq!(
+        enqueued
+            .iter()
+            .filter(|e| matches!(e, Enqueued::New(_)))
+            .count(),
+        jobs
+    );
+    assert_eq!(enqueued[jobs], Enqueued::Duplicate(enqueued[0].id()));
     let done = Arc::new(Mutex::new(Vec::new()));
     let mut workers = Vec::new();
     for w in 0..6 {
@@ -536,12 +544,21 @@ async fn concurrent_workers_complete_every_job_exactly_once(store: &SqlStore) {
                 if leases.is_empty() {
                     break;
                 }
-                for lease in leases {
-                    store
-                        .complete(&lease, StageOutput::Nothing)
-                        .await
-                        .expect("complete");
-                    done.lock().expect("lock").push(lease.job_id());
+                // Half the workers complete one by one, half in batches.
+                if w % 2 == 0 {
+                    for lease in leases {
+                        store
+                            .complete(&lease, StageOutput::Nothing)
+                            .await
+                            .expect("complete");
+                        done.lock().expect("lock").push(lease.job_id());
+                    }
+                } else {
+                    let outcomes = store.complete_batch(&leases).await.expect("batch");
+                    for (lease, outcome) in leases.iter().zip(outcomes) {
+                        outcome.expect("completed");
+                        done.lock().expect("lock").push(lease.job_id());
+                    }
                 }
             }
         }));
@@ -784,12 +801,26 @@ async fn stages_chain_and_outputs_commit_with_their_job(store: &SqlStore) {
             .state,
         JobState::Running
     );
-    let glb = tiny_glb(10_000);
+    let grid = nirf_mesh::reflection_grid_mesh(
+        &nirf_mesh::GridMeshSpec {
+            origin: [0.0, 0.0, 0.6],
+            u_axis: [0.15, 0.0, 0.0],
+            v_axis: [0.0, -0.07, 0.0],
+            columns: 12,
+            rows: 6,
+            gap: 0.1,
+        },
+        &(0..72).map(|i| (i % 7) as f32 / 6.0).collect::<Vec<_>>(),
+    )
+    .expect("grid mesh")
+    .to_glb("reflection grid")
+    .expect("glb");
+    let glb = grid.clone();
     assert_eq!(
         store
             .complete(
                 &mesh,
-                StageOutput::Meshes(vec![(MeshKind::ReflectionGrid, glb.clone())])
+                StageOutput::Meshes(vec![(MeshKind::ReflectionGrid, grid)])
             )
             .await
             .expect("complete mesh"),
@@ -799,7 +830,10 @@ async fn stages_chain_and_outputs_commit_with_their_job(store: &SqlStore) {
         .mesh(&f.operator, scan, MeshKind::ReflectionGrid)
         .await
         .expect("mesh");
-    assert_eq!(decompress_mesh(&stored).expect("decompress"), glb);
+    let back = decompress_mesh(&stored).expect("decompress");
+    assert_eq!(back, glb);
+    let parsed = nirf_mesh::glb::parse_glb(&back).expect("a valid GLB");
+    assert_eq!(parsed.json["accessors"][0]["count"], 4 * 72);
     assert!(stored.size_bytes < stored.raw_size_bytes);
     let s = store.scan(&f.operator, scan).await.expect("scan");
     assert_eq!((s.state, s.progress), (ScanState::Done, 1.0));
@@ -824,6 +858,51 @@ async fn stages_chain_and_outputs_commit_with_their_job(store: &SqlStore) {
         .expect("read row");
     assert_eq!(read.actor, f.operator.actor());
     assert_eq!(read.target, format!("scan:{scan}"));
+}
+
+async fn batch_completion_fences_each_lease(store: &SqlStore) {
+    let f = fixture(store, "acme").await;
+    let mut scans = Vec::new();
+    for i in 0..3 {
+        scans.push(committed_scan(store, &f, &format!("s{i}"), 1).await.0);
+    }
+    let leases = store.claim("w", &[Stage::Train], 10).await.expect("claim");
+    assert_eq!(leases.len(), 3);
+    store.fail(&leases[1], "lost").await.expect("fail one");
+    let outcomes = store.complete_batch(&leases).await.expect("batch");
+    assert!(
+        matches!(outcomes[0], Ok(Some(Enqueued::New(_)))),
+        "{:?}",
+        outcomes[0]
+    );
+    assert!(
+        matches!(outcomes[1], Err(StoreError::LeaseLost { .. })),
+        "{:?}",
+        outcomes[1]
+    );
+    assert!(
+        matches!(outcomes[2], Ok(Some(Enqueued::New(_)))),
+        "{:?}",
+        outcomes[2]
+    );
+    let states: Vec<ScanState> = scan_states(store, &f, &scans).await;
+    assert_eq!(
+        states,
+        vec![ScanState::Trained, ScanState::Committed, ScanState::Trained]
+    );
+    let detect = store
+        .claim("w", &[Stage::Detect], 10)
+        .await
+        .expect("claim detect");
+    assert_eq!(detect.len(), 2);
+}
+
+async fn scan_states(store: &SqlStore, f: &Fixture, scans: &[i64]) -> Vec<ScanState> {
+    let mut out = Vec::new();
+    for &id in scans {
+        out.push(store.scan(&f.operator, id).await.expect("scan").state);
+    }
+    out
 }
 
 async fn dedupe_keys_hold_one_live_job(store: &SqlStore) {
@@ -1026,6 +1105,7 @@ contract!(
     poison_job_dies_after_its_attempts_with_its_error,
     stages_chain_and_outputs_commit_with_their_job,
     dedupe_keys_hold_one_live_job,
+    batch_completion_fences_each_lease,
     queue_depth_counts_each_stage,
     waiting_workers_wake_on_enqueue,
     audit_chain_verifies_and_a_hand_edit_is_found,

@@ -15,6 +15,8 @@ use nirf_tof::simulate::{SimulationConfig, Simulator};
 pub enum BenchCommand {
     /// Simulate and write a scan, timed; then each stage on a few frames, single-threaded.
     Simulate(BenchSimulateArgs),
+    /// Jobs claimed and completed per second on PostgreSQL or SQLite.
+    Queue(crate::bench_queue::BenchQueueArgs),
 }
 
 /// Arguments of `nirf bench simulate`.
@@ -41,6 +43,7 @@ pub struct BenchSimulateArgs {
 pub fn run(cmd: BenchCommand) -> anyhow::Result<()> {
     match cmd {
         BenchCommand::Simulate(args) => bench_simulate(args),
+        BenchCommand::Queue(args) => crate::bench_queue::run(args),
     }
 }
 

@@ -4,13 +4,18 @@
 //! - `simulate`: `nirf simulate`, simulated scans with truth;
 //! - `inspect`: `nirf inspect`, a bundle's summary and previews;
 //! - `train`: `nirf train` and `nirf render`, the field;
-//! - `bench`: `nirf bench ...`, benchmarks that print numbers;
+//! - `mesh`: `nirf mesh`, the field's density as glTF;
+//! - `migrate`: `nirf migrate`, the store's schema;
+//! - `bench`, `bench_queue`: `nirf bench ...`, benchmarks that print numbers;
 //! - `logging`: structured logs on stderr;
 //! - `progress`: progress bars for long work.
 
 mod bench;
+mod bench_queue;
 mod inspect;
 mod logging;
+mod mesh;
+mod migrate;
 mod progress;
 mod simulate;
 mod train;
@@ -38,6 +43,10 @@ enum Command {
     Train(train::TrainArgs),
     /// Render a frame's pose from a trained field.
     Render(train::RenderArgs),
+    /// Write the iso-surface of a trained field's density as binary glTF.
+    Mesh(mesh::MeshArgs),
+    /// Create or update the store's schema (PostgreSQL or SQLite).
+    Migrate(migrate::MigrateArgs),
     /// Benchmarks that print their numbers.
     #[command(subcommand)]
     Bench(bench::BenchCommand),
@@ -51,6 +60,8 @@ fn main() -> anyhow::Result<()> {
         Command::Inspect(args) => inspect::run(args),
         Command::Train(args) => train::run_train(args),
         Command::Render(args) => train::run_render(args),
+        Command::Mesh(args) => mesh::run(args),
+        Command::Migrate(args) => migrate::run(args),
         Command::Bench(cmd) => bench::run(cmd),
     }
 }

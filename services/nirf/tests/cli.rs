@@ -254,6 +254,18 @@ fn train_then_render_a_scan() {
     ]);
     assert!(out.status.success(), "{}", text(&out));
     assert_eq!(png_size(&png), (704, 572));
+    // The field's density as glTF: the screen's sheet gives a surface.
+    let glb = dir.path().join("density.glb");
+    let out = nirf(&["mesh", m, "--out", glb.to_str().expect("utf-8"), "--json"]);
+    assert!(out.status.success(), "{}", text(&out));
+    let mesh: serde_json::Value = serde_json::from_slice(&out.stdout).expect("json");
+    assert!(mesh["triangles"].as_u64().unwrap_or(0) > 100, "{mesh}");
+    let bytes = std::fs::read(&glb).expect("glb written");
+    let parsed = nirf_mesh::glb::parse_glb(&bytes).expect("a valid GLB");
+    assert_eq!(
+        parsed.json["accessors"][0]["count"].as_u64(),
+        mesh["vertices"].as_u64()
+    );
     let out = nirf(&[
         "render",
         m,
@@ -269,4 +281,30 @@ fn train_then_render_a_scan() {
     );
     let out = nirf(&["train", s, "--out", m, "--device", "cuda"]);
     assert!(text(&out).contains("device cuda"), "{}", text(&out));
+}
+
+#[test]
+fn migrate_creates_the_schema_once_and_refuses_bad_urls() {
+    let dir = tempfile::tempdir().expect("tmp");
+    let url = format!("sqlite://{}", dir.path().join("db/nirf.db").display());
+    for _ in 0..2 {
+        let out = nirf(&["migrate", "--database-url", &url, "--json"]);
+        assert!(out.status.success(), "{}", text(&out));
+        let report: serde_json::Value = serde_json::from_slice(&out.stdout).expect("json");
+        assert_eq!(report["version"], 1, "{report}");
+    }
+    assert!(dir.path().join("db/nirf.db").exists());
+
+    let out = nirf(&[
+        "migrate",
+        "--database-url",
+        "mysql://root:hunter2@localhost/x",
+    ]);
+    assert!(!out.status.success());
+    let t = text(&out);
+    assert!(
+        t.contains("expected a postgres://... or sqlite://... URL"),
+        "{t}"
+    );
+    assert!(!t.contains("hunter2"), "the password is printed: {t}");
 }

@@ -14,6 +14,13 @@ use crate::model::now_ms;
 use crate::queue::{Enqueued, FailOutcome, Job, Lease, NewJob, Stage, StageDepth, StageOutput};
 use crate::repository::JobQueue;
 
+/// The `SET` of a fenced completion.
+const COMPLETED: &str = "state = 'succeeded', finished_ms = $1, updated_ms = $1, lease_owner = NULL, \
+    lease_expires_ms = NULL, last_error = NULL";
+
+/// Most leases completed by one statement.
+const MAX_BATCH: usize = 100;
+
 /// Longest error message kept on a job.
 const MAX_ERROR_LEN: usize = 4096;
 
@@ -103,6 +110,22 @@ impl SqlStore {
     /// through the listener, and this wakes local ones sooner).
     pub(crate) fn wake_local(&self) {
         self.wakeups.notify_waiters();
+    }
+
+    /// How often claims look for expired leases: a quarter of the lease, at most a second.
+    fn reap_interval_ms(&self) -> i64 {
+        (self.config.queue.lease_ms / 4).clamp(1, 1000)
+    }
+
+    /// Whether this claim should look for expired leases (and marks that it does).
+    fn reap_due(&self, now: i64) -> bool {
+        use std::sync::atomic::Ordering;
+        let last = self.last_reap_ms.load(Ordering::Relaxed);
+        now - last >= self.reap_interval_ms()
+            && self
+                .last_reap_ms
+                .compare_exchange(last, now, Ordering::Relaxed, Ordering::Relaxed)
+                .is_ok()
     }
 
     /// Puts expired leases back in the queue, or makes them dead when their attempts are used up.
@@ -214,7 +237,9 @@ impl SqlStore {
         now: i64,
     ) -> StoreResult<Vec<Job>> {
         let mut tx = self.begin_write().await?;
-        self.reap_expired(&mut tx, now).await?;
+        if self.reap_due(now) {
+            self.reap_expired(&mut tx, now).await?;
+        }
         let rows = sqlx::query(sqlx::AssertSqlSafe(format!(
             "UPDATE jobs SET state = 'running', attempt = attempt + 1, lease_owner = $3, \
                  lease_expires_ms = $4, updated_ms = $1 \
@@ -262,6 +287,93 @@ impl SqlStore {
             });
         }
         Ok(())
+    }
+
+    /// After a job completed: its scan moves to the stage's state and the next stage is
+    /// enqueued, in the caller's transaction.
+    async fn advance_scan(
+        &self,
+        conn: &mut AnyConnection,
+        lease: &Lease,
+        now: i64,
+    ) -> StoreResult<Option<Enqueued>> {
+        let Some(scan_id) = lease.job.scan_id else {
+            return Ok(None);
+        };
+        sqlx::query("UPDATE scans SET state = $1, progress = $2, updated_ms = $3 WHERE id = $4")
+            .bind(lease.job.stage.state_after().as_str())
+            .bind(if lease.job.stage.next().is_some() {
+                0.0
+            } else {
+                1.0
+            })
+            .bind(now)
+            .bind(scan_id)
+            .execute(&mut *conn)
+            .await
+            .during("advance scan")?;
+        match lease.job.stage.next() {
+            Some(stage) => Ok(Some(
+                self.enqueue_in(conn, lease.job.tenant_id, &NewJob::for_scan(stage, scan_id))
+                    .await?,
+            )),
+            None => Ok(None),
+        }
+    }
+
+    /// Completes up to [`MAX_BATCH`] leases with one fenced statement and one commit.
+    async fn complete_chunk(
+        &self,
+        leases: &[Lease],
+    ) -> StoreResult<Vec<StoreResult<Option<Enqueued>>>> {
+        let now = now_ms();
+        let fences: Vec<String> = (0..leases.len())
+            .map(|i| {
+                let b = 2 + 3 * i;
+                format!(
+                    "(id = ${} AND lease_owner = ${} AND attempt = ${})",
+                    b,
+                    b + 1,
+                    b + 2
+                )
+            })
+            .collect();
+        let sql = format!(
+            "UPDATE jobs SET {COMPLETED} WHERE state = 'running' AND ({}) RETURNING id, attempt",
+            fences.join(" OR ")
+        );
+        let mut tx = self.begin_write().await?;
+        let mut q = sqlx::query(sqlx::AssertSqlSafe(sql)).bind(now);
+        for l in leases {
+            q = q.bind(l.job_id()).bind(l.owner.as_str()).bind(l.attempt());
+        }
+        let rows = q.fetch_all(&mut *tx).await.during("complete jobs")?;
+        let mut completed = std::collections::HashSet::with_capacity(rows.len());
+        for row in &rows {
+            let id: i64 = row.try_get("id").during("decode completed job")?;
+            let attempt: i64 = row.try_get("attempt").during("decode completed job")?;
+            completed.insert((id, attempt));
+        }
+        let mut out = Vec::with_capacity(leases.len());
+        let mut woke = false;
+        for l in leases {
+            if completed.contains(&(l.job_id(), l.attempt())) {
+                let next = self.advance_scan(&mut tx, l, now).await?;
+                woke |= next.is_some();
+                out.push(Ok(next));
+            } else {
+                out.push(Err(StoreError::LeaseLost {
+                    job_id: l.job_id(),
+                    attempt: l.attempt(),
+                    owner: l.owner.clone(),
+                }));
+            }
+        }
+        tx.commit().await.during("commit completions")?;
+        if woke {
+            self.wake_local();
+        }
+        Ok(out)
     }
 
     async fn write_output(
@@ -377,6 +489,36 @@ impl JobQueue for SqlStore {
         Ok(enqueued)
     }
 
+    async fn enqueue_batch(&self, p: &Principal, jobs: &[NewJob]) -> StoreResult<Vec<Enqueued>> {
+        p.require(Scope::JobsRead)?;
+        let mut tx = self.begin_write().await?;
+        let mut out = Vec::with_capacity(jobs.len());
+        for job in jobs {
+            if let Some(scan_id) = job.scan_id {
+                self.owned(&mut tx, "scans", "scan", scan_id, p.tenant_id)
+                    .await?;
+            }
+            out.push(self.enqueue_in(&mut tx, p.tenant_id, job).await?);
+        }
+        let new = out.iter().filter(|e| matches!(e, Enqueued::New(_))).count();
+        self.append_audit(
+            &mut tx,
+            p.tenant_id,
+            NewAudit::new(p.actor(), "job.enqueue_batch", format!("jobs:{new}")).with_detail(
+                serde_json::json!({
+                    "new": new,
+                    "duplicates": out.len() - new,
+                    "first": out.first().map(|e| e.id()),
+                    "last": out.last().map(|e| e.id()),
+                }),
+            ),
+        )
+        .await?;
+        tx.commit().await.during("commit enqueue batch")?;
+        self.wake_local();
+        Ok(out)
+    }
+
     async fn claim(&self, owner: &str, stages: &[Stage], limit: i64) -> StoreResult<Vec<Lease>> {
         if stages.is_empty() || limit <= 0 {
             return Ok(Vec::new());
@@ -435,46 +577,25 @@ impl JobQueue for SqlStore {
     async fn complete(&self, lease: &Lease, output: StageOutput) -> StoreResult<Option<Enqueued>> {
         let now = now_ms();
         let mut tx = self.begin_write().await?;
-        self.fenced(
-            &mut tx,
-            lease,
-            "state = 'succeeded', finished_ms = $1, updated_ms = $1, lease_owner = NULL, lease_expires_ms = NULL, last_error = NULL",
-            now,
-        )
-        .await?;
+        self.fenced(&mut tx, lease, COMPLETED, now).await?;
         self.write_output(&mut tx, lease, output).await?;
-        let mut next = None;
-        if let Some(scan_id) = lease.job.scan_id {
-            sqlx::query(
-                "UPDATE scans SET state = $1, progress = $2, updated_ms = $3 WHERE id = $4",
-            )
-            .bind(lease.job.stage.state_after().as_str())
-            .bind(if lease.job.stage.next().is_some() {
-                0.0
-            } else {
-                1.0
-            })
-            .bind(now)
-            .bind(scan_id)
-            .execute(&mut *tx)
-            .await
-            .during("advance scan")?;
-            if let Some(stage) = lease.job.stage.next() {
-                next = Some(
-                    self.enqueue_in(
-                        &mut tx,
-                        lease.job.tenant_id,
-                        &NewJob::for_scan(stage, scan_id),
-                    )
-                    .await?,
-                );
-            }
-        }
+        let next = self.advance_scan(&mut tx, lease, now).await?;
         tx.commit().await.during("commit completion")?;
         if next.is_some() {
             self.wake_local();
         }
         Ok(next)
+    }
+
+    async fn complete_batch(
+        &self,
+        leases: &[Lease],
+    ) -> StoreResult<Vec<StoreResult<Option<Enqueued>>>> {
+        let mut out = Vec::with_capacity(leases.len());
+        for chunk in leases.chunks(MAX_BATCH) {
+            out.extend(self.complete_chunk(chunk).await?);
+        }
+        Ok(out)
     }
 
     async fn fail(&self, lease: &Lease, error: &str) -> StoreResult<FailOutcome> {

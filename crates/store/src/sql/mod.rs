@@ -125,6 +125,9 @@ pub struct SqlStore {
     /// in-process on SQLite).
     wakeups: Arc<Notify>,
     listener_started: Arc<std::sync::Once>,
+    /// When expired leases were last looked for (Unix ms); claims look again only after
+    /// [`SqlStore::reap_interval_ms`], so a busy queue does not pay for it on every claim.
+    last_reap_ms: Arc<std::sync::atomic::AtomicI64>,
 }
 
 /// The channel Postgres notifies when jobs are enqueued.
@@ -181,6 +184,7 @@ impl SqlStore {
             config: Arc::new(config.clone()),
             wakeups: Arc::new(Notify::new()),
             listener_started: Arc::new(std::sync::Once::new()),
+            last_reap_ms: Arc::new(std::sync::atomic::AtomicI64::new(0)),
         };
         migrate::run(&store.pool, dialect).await?;
         tracing::info!(
