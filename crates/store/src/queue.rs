@@ -205,6 +205,15 @@ impl Lease {
     pub fn attempt(&self) -> i64 {
         self.job.attempt
     }
+
+    /// The error for a call made on this lease after it was lost.
+    pub fn lost(&self) -> StoreError {
+        StoreError::LeaseLost {
+            job_id: self.job_id(),
+            attempt: self.attempt(),
+            owner: self.owner.clone(),
+        }
+    }
 }
 
 /// What a stage produced, written in the transaction that completes its job.

@@ -9,6 +9,7 @@
 //! - [`sensor`]: the sensor spec of a bundle and the sensor model with its noise terms;
 //! - [`frame`]: in-memory frames (raw taps, phase outputs);
 //! - [`pose`]: camera-to-world poses;
+//! - [`codec`]: `nirf-taps/1`, the lossless upload codec for tap frames;
 //! - [`bundle`]: capture bundles (`nirf-capture/1`) in their three encodings, directory or tar;
 //! - [`truth`]: `nirf-truth/1` and `nirf-detections/1`;
 //! - [`scene`]: panels, translucent regions, hidden cameras, walls, protectors, content;
@@ -19,6 +20,7 @@
 //! - [`seeded_rng`]: the generator behind every random draw.
 
 pub mod bundle;
+pub mod codec;
 pub mod frame;
 pub mod phasor;
 pub mod pose;

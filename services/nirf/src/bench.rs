@@ -15,6 +15,8 @@ use nirf_tof::simulate::{SimulationConfig, Simulator};
 pub enum BenchCommand {
     /// Simulate and write a scan, timed; then each stage on a few frames, single-threaded.
     Simulate(BenchSimulateArgs),
+    /// The frame codec against plain zstd and 16-bit PNG on every panel preset.
+    Codec(crate::bench_codec::BenchCodecArgs),
     /// Jobs claimed and completed per second on PostgreSQL or SQLite.
     Queue(crate::bench_queue::BenchQueueArgs),
 }
@@ -43,6 +45,7 @@ pub struct BenchSimulateArgs {
 pub fn run(cmd: BenchCommand) -> anyhow::Result<()> {
     match cmd {
         BenchCommand::Simulate(args) => bench_simulate(args),
+        BenchCommand::Codec(args) => crate::bench_codec::run(args),
         BenchCommand::Queue(args) => crate::bench_queue::run(args),
     }
 }

@@ -6,11 +6,12 @@
 //! - `train`: `nirf train` and `nirf render`, the field;
 //! - `mesh`: `nirf mesh`, the field's density as glTF;
 //! - `migrate`: `nirf migrate`, the store's schema;
-//! - `bench`, `bench_queue`: `nirf bench ...`, benchmarks that print numbers;
+//! - `bench`, `bench_codec`, `bench_queue`: `nirf bench ...`, benchmarks that print numbers;
 //! - `logging`: structured logs on stderr;
 //! - `progress`: progress bars for long work.
 
 mod bench;
+mod bench_codec;
 mod bench_queue;
 mod inspect;
 mod logging;

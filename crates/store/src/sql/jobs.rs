@@ -280,11 +280,7 @@ impl SqlStore {
         .await
         .during("update leased job")?;
         if done.rows_affected() == 0 {
-            return Err(StoreError::LeaseLost {
-                job_id: lease.job_id(),
-                attempt: lease.attempt(),
-                owner: lease.owner.clone(),
-            });
+            return Err(lease.lost());
         }
         Ok(())
     }
@@ -362,11 +358,7 @@ impl SqlStore {
                 woke |= next.is_some();
                 out.push(Ok(next));
             } else {
-                out.push(Err(StoreError::LeaseLost {
-                    job_id: l.job_id(),
-                    attempt: l.attempt(),
-                    owner: l.owner.clone(),
-                }));
+                out.push(Err(l.lost()));
             }
         }
         tx.commit().await.during("commit completions")?;
@@ -625,11 +617,7 @@ impl JobQueue for SqlStore {
         .await
         .during("fail job")?;
         if done.rows_affected() == 0 {
-            return Err(StoreError::LeaseLost {
-                job_id: lease.job_id(),
-                attempt: lease.attempt(),
-                owner: lease.owner.clone(),
-            });
+            return Err(lease.lost());
         }
         if dead {
             self.mark_dead(

@@ -37,7 +37,107 @@ fn unique_or(e: sqlx::Error, what: String, during: &'static str) -> StoreError {
     }
 }
 
+/// The named rows an admin creates.
+#[derive(Debug, Clone, Copy)]
+enum Named {
+    Site,
+    Room,
+    Device,
+    Operator,
+}
+
+impl Named {
+    /// Table, row kind, and the parent's column, table and kind.
+    fn describe(
+        self,
+    ) -> (
+        &'static str,
+        &'static str,
+        Option<(&'static str, &'static str, &'static str)>,
+    ) {
+        match self {
+            Named::Site => ("sites", "site", None),
+            Named::Room => ("rooms", "room", Some(("site_id", "sites", "site"))),
+            Named::Device => ("devices", "device", Some(("room_id", "rooms", "room"))),
+            Named::Operator => ("operators", "operator", None),
+        }
+    }
+}
+
 impl SqlStore {
+    /// Creates a named row of the principal's tenant, under a parent row of the same tenant
+    /// where it has one, audited as `<kind>.create` in the same transaction.
+    async fn create_named(
+        &self,
+        p: &Principal,
+        what: Named,
+        parent: Option<i64>,
+        name: &str,
+    ) -> StoreResult<i64> {
+        p.require(Scope::Admin)?;
+        let (table, kind, parent_of) = what.describe();
+        check_name(kind, name)?;
+        let mut tx = self.begin_write().await?;
+        let (columns, values, detail) = match (parent_of, parent) {
+            (Some((column, parent_table, parent_kind)), Some(parent_id)) => {
+                self.owned(&mut tx, parent_table, parent_kind, parent_id, p.tenant_id)
+                    .await?;
+                (
+                    format!("tenant_id, name, created_ms, {column}"),
+                    "$1, $2, $3, $4",
+                    serde_json::json!({ "name": name, column: parent_id }),
+                )
+            }
+            (None, None) => (
+                "tenant_id, name, created_ms".to_string(),
+                "$1, $2, $3",
+                serde_json::json!({ "name": name }),
+            ),
+            _ => {
+                return Err(StoreError::Invalid {
+                    field: "parent",
+                    message: format!(
+                        "a {kind} {} a parent row",
+                        if parent_of.is_some() {
+                            "needs"
+                        } else {
+                            "has no"
+                        }
+                    ),
+                });
+            }
+        };
+        let mut query = sqlx::query(sqlx::AssertSqlSafe(format!(
+            "INSERT INTO {table} ({columns}) VALUES ({values}) RETURNING id"
+        )))
+        .bind(p.tenant_id)
+        .bind(name)
+        .bind(now_ms());
+        if let Some(parent_id) = parent {
+            query = query.bind(parent_id);
+        }
+        let id: i64 = query
+            .fetch_one(&mut *tx)
+            .await
+            .map_err(|e| unique_or(e, format!("{kind} {name:?}"), "create row"))?
+            .try_get("id")
+            .during("create row")?;
+        let action = match what {
+            Named::Site => "site.create",
+            Named::Room => "room.create",
+            Named::Device => "device.create",
+            Named::Operator => "operator.create",
+        };
+        self.append_audit(
+            &mut tx,
+            p.tenant_id,
+            NewAudit::new(p.actor(), action, format!("{kind}:{id}")).with_detail(detail),
+        )
+        .await?;
+        tx.commit().await.during("commit new row")?;
+        Ok(id)
+    }
+
     /// Checks that a row of `table` with `id` belongs to the tenant.
     pub(crate) async fn owned(
         &self,
@@ -115,28 +215,7 @@ impl TenancyRepository for SqlStore {
     }
 
     async fn create_site(&self, p: &Principal, name: &str) -> StoreResult<Site> {
-        p.require(Scope::Admin)?;
-        check_name("site name", name)?;
-        let mut tx = self.begin_write().await?;
-        let id: i64 = sqlx::query(
-            "INSERT INTO sites (tenant_id, name, created_ms) VALUES ($1, $2, $3) RETURNING id",
-        )
-        .bind(p.tenant_id)
-        .bind(name)
-        .bind(now_ms())
-        .fetch_one(&mut *tx)
-        .await
-        .map_err(|e| unique_or(e, format!("site {name:?}"), "create site"))?
-        .try_get("id")
-        .during("create site")?;
-        self.append_audit(
-            &mut tx,
-            p.tenant_id,
-            NewAudit::new(p.actor(), "site.create", format!("site:{id}"))
-                .with_detail(serde_json::json!({ "name": name })),
-        )
-        .await?;
-        tx.commit().await.during("commit site")?;
+        let id = self.create_named(p, Named::Site, None, name).await?;
         Ok(Site {
             id,
             tenant_id: p.tenant_id,
@@ -145,31 +224,9 @@ impl TenancyRepository for SqlStore {
     }
 
     async fn create_room(&self, p: &Principal, site_id: i64, name: &str) -> StoreResult<Room> {
-        p.require(Scope::Admin)?;
-        check_name("room name", name)?;
-        let mut tx = self.begin_write().await?;
-        self.owned(&mut tx, "sites", "site", site_id, p.tenant_id)
+        let id = self
+            .create_named(p, Named::Room, Some(site_id), name)
             .await?;
-        let id: i64 = sqlx::query(
-            "INSERT INTO rooms (tenant_id, site_id, name, created_ms) VALUES ($1, $2, $3, $4) RETURNING id",
-        )
-        .bind(p.tenant_id)
-        .bind(site_id)
-        .bind(name)
-        .bind(now_ms())
-        .fetch_one(&mut *tx)
-        .await
-        .map_err(|e| unique_or(e, format!("room {name:?} in site {site_id}"), "create room"))?
-        .try_get("id")
-        .during("create room")?;
-        self.append_audit(
-            &mut tx,
-            p.tenant_id,
-            NewAudit::new(p.actor(), "room.create", format!("room:{id}"))
-                .with_detail(serde_json::json!({ "name": name, "site_id": site_id })),
-        )
-        .await?;
-        tx.commit().await.during("commit room")?;
         Ok(Room {
             id,
             tenant_id: p.tenant_id,
@@ -179,31 +236,9 @@ impl TenancyRepository for SqlStore {
     }
 
     async fn create_device(&self, p: &Principal, room_id: i64, name: &str) -> StoreResult<Device> {
-        p.require(Scope::Admin)?;
-        check_name("device name", name)?;
-        let mut tx = self.begin_write().await?;
-        self.owned(&mut tx, "rooms", "room", room_id, p.tenant_id)
+        let id = self
+            .create_named(p, Named::Device, Some(room_id), name)
             .await?;
-        let id: i64 = sqlx::query(
-            "INSERT INTO devices (tenant_id, room_id, name, created_ms) VALUES ($1, $2, $3, $4) RETURNING id",
-        )
-        .bind(p.tenant_id)
-        .bind(room_id)
-        .bind(name)
-        .bind(now_ms())
-        .fetch_one(&mut *tx)
-        .await
-        .map_err(|e| unique_or(e, format!("device {name:?}"), "create device"))?
-        .try_get("id")
-        .during("create device")?;
-        self.append_audit(
-            &mut tx,
-            p.tenant_id,
-            NewAudit::new(p.actor(), "device.create", format!("device:{id}"))
-                .with_detail(serde_json::json!({ "name": name, "room_id": room_id })),
-        )
-        .await?;
-        tx.commit().await.during("commit device")?;
         Ok(Device {
             id,
             tenant_id: p.tenant_id,
@@ -213,28 +248,7 @@ impl TenancyRepository for SqlStore {
     }
 
     async fn create_operator(&self, p: &Principal, name: &str) -> StoreResult<Operator> {
-        p.require(Scope::Admin)?;
-        check_name("operator name", name)?;
-        let mut tx = self.begin_write().await?;
-        let id: i64 = sqlx::query(
-            "INSERT INTO operators (tenant_id, name, created_ms) VALUES ($1, $2, $3) RETURNING id",
-        )
-        .bind(p.tenant_id)
-        .bind(name)
-        .bind(now_ms())
-        .fetch_one(&mut *tx)
-        .await
-        .map_err(|e| unique_or(e, format!("operator {name:?}"), "create operator"))?
-        .try_get("id")
-        .during("create operator")?;
-        self.append_audit(
-            &mut tx,
-            p.tenant_id,
-            NewAudit::new(p.actor(), "operator.create", format!("operator:{id}"))
-                .with_detail(serde_json::json!({ "name": name })),
-        )
-        .await?;
-        tx.commit().await.during("commit operator")?;
+        let id = self.create_named(p, Named::Operator, None, name).await?;
         Ok(Operator {
             id,
             tenant_id: p.tenant_id,
