@@ -13,6 +13,7 @@
 //! - [`mesh`]: meshes as stored (GLB, zstd, size cap).
 //! - [`objects`]: frame payloads in an object store (directory, S3, memory).
 //! - [`model`]: the rows as Rust values.
+//! - `test_support` (feature `test-support`): fresh PostgreSQL databases for tests.
 //! - [`error`]: the store's one error type.
 
 pub mod audit;
@@ -24,6 +25,8 @@ pub mod objects;
 pub mod queue;
 pub mod repository;
 pub mod sql;
+#[cfg(feature = "test-support")]
+pub mod test_support;
 
 pub use auth::{IssuedToken, Principal, Scope, Subject};
 pub use error::{StoreError, StoreResult};

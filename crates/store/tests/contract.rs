@@ -13,6 +13,7 @@ use nirf_store::model::{
 };
 use nirf_store::queue::StageOutput;
 use nirf_store::sql::migrate;
+use nirf_store::test_support::TestDatabase;
 use nirf_store::{
     AuditLog, Enqueued, FailOutcome, JobQueue, JobState, NewJob, Principal, QueueConfig,
     ScanRepository, Scope, SqlStore, Stage, StoreConfig, StoreError, TenancyRepository,
@@ -23,13 +24,8 @@ use sqlx::Row;
 /// A store on a fresh database, removed again by [`TestDb::finish`].
 struct TestDb {
     store: SqlStore,
-    pg: Option<(String, String)>,
+    pg: Option<TestDatabase>,
     _dir: Option<tempfile::TempDir>,
-}
-
-fn pg_admin_url() -> String {
-    std::env::var("NIRF_TEST_POSTGRES_URL")
-        .unwrap_or_else(|_| "postgres://postgres@127.0.0.1:5432/postgres".into())
 }
 
 fn config(url: String, queue: QueueConfig) -> StoreConfig {
@@ -55,45 +51,23 @@ impl TestDb {
     }
 
     async fn postgres(name: &str, queue: QueueConfig) -> TestDb {
-        use sqlx::Connection;
-        let admin = pg_admin_url();
-        let db = format!("nirf_test_{name}_{}", std::process::id());
-        let mut conn = sqlx::PgConnection::connect(&admin)
-            .await
-            .expect("connect to the test PostgreSQL (NIRF_TEST_POSTGRES_URL)");
-        sqlx::raw_sql(sqlx::AssertSqlSafe(format!(
-            "DROP DATABASE IF EXISTS {db} WITH (FORCE)"
-        )))
-        .execute(&mut conn)
-        .await
-        .expect("drop old test database");
-        sqlx::raw_sql(sqlx::AssertSqlSafe(format!("CREATE DATABASE {db}")))
-            .execute(&mut conn)
+        let db = TestDatabase::create(name)
             .await
             .expect("create test database");
-        let mut url = url::Url::parse(&admin).expect("admin url");
-        url.set_path(&db);
-        let store = SqlStore::connect(&config(url.to_string(), queue))
+        let store = SqlStore::connect(&config(db.url.clone(), queue))
             .await
             .expect("open postgres store");
         TestDb {
             store,
-            pg: Some((admin, db)),
+            pg: Some(db),
             _dir: None,
         }
     }
 
     async fn finish(self) {
         self.store.close().await;
-        if let Some((admin, db)) = self.pg {
-            use sqlx::Connection;
-            let mut conn = sqlx::PgConnection::connect(&admin).await.expect("connect");
-            sqlx::raw_sql(sqlx::AssertSqlSafe(format!(
-                "DROP DATABASE IF EXISTS {db} WITH (FORCE)"
-            )))
-            .execute(&mut conn)
-            .await
-            .expect("drop test database");
+        if let Some(db) = self.pg {
+            db.drop_database().await.expect("drop test database");
         }
     }
 }

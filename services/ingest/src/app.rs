@@ -1,0 +1,81 @@
+//! The service as a runnable thing: `build(config)` binds the port and opens the store;
+//! `run_until(shutdown)` serves until the future resolves.
+
+use std::future::Future;
+use std::sync::Arc;
+
+use anyhow::Context;
+use nirf_rpc::v1::ingest_server::IngestServer;
+use nirf_store::{FrameObjects, SqlStore};
+use tokio::net::TcpListener;
+use tokio_stream::wrappers::TcpListenerStream;
+
+use crate::config::IngestConfig;
+use crate::metrics::IngestMetrics;
+use crate::service::IngestService;
+
+/// A built ingest service, bound and ready to serve.
+pub struct App {
+    listener: TcpListener,
+    service: IngestService,
+    max_message_bytes: usize,
+    metrics: Arc<IngestMetrics>,
+    port: u16,
+}
+
+/// Validates the config, opens (and migrates) the store and the object store, binds the port.
+pub async fn build(config: IngestConfig) -> anyhow::Result<App> {
+    config.validate().context("invalid ingest config")?;
+    let store = SqlStore::connect(&config.store)
+        .await
+        .context("opening the store")?;
+    let objects = FrameObjects::open(&config.objects).context("opening the object store")?;
+    let listener = TcpListener::bind(&config.listen)
+        .await
+        .with_context(|| format!("binding {}", config.listen))?;
+    let port = listener
+        .local_addr()
+        .context("reading the bound address")?
+        .port();
+    let metrics = Arc::new(IngestMetrics::default());
+    tracing::info!(port, objects = objects.describe(), "ingest bound");
+    Ok(App {
+        listener,
+        max_message_bytes: config.max_message_bytes,
+        service: IngestService::new(store, objects, config, metrics.clone()),
+        metrics,
+        port,
+    })
+}
+
+impl App {
+    /// The port it listens on.
+    pub fn port(&self) -> u16 {
+        self.port
+    }
+
+    /// Its counters.
+    pub fn metrics(&self) -> Arc<IngestMetrics> {
+        self.metrics.clone()
+    }
+
+    /// Serves `nirf.v1.Ingest`, gRPC health and reflection until `shutdown` resolves.
+    pub async fn run_until(self, shutdown: impl Future<Output = ()> + Send) -> anyhow::Result<()> {
+        let (health, health_service) = tonic_health::server::health_reporter();
+        health.set_serving::<IngestServer<IngestService>>().await;
+        let reflection = tonic_reflection::server::Builder::configure()
+            .register_encoded_file_descriptor_set(nirf_rpc::FILE_DESCRIPTOR_SET)
+            .register_encoded_file_descriptor_set(tonic_health::pb::FILE_DESCRIPTOR_SET)
+            .build_v1()
+            .context("building the reflection service")?;
+        let ingest =
+            IngestServer::new(self.service).max_decoding_message_size(self.max_message_bytes);
+        tonic::transport::Server::builder()
+            .add_service(health_service)
+            .add_service(reflection)
+            .add_service(ingest)
+            .serve_with_incoming_shutdown(TcpListenerStream::new(self.listener), shutdown)
+            .await
+            .context("serving gRPC")
+    }
+}

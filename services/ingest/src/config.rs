@@ -1,0 +1,57 @@
+//! The ingest service's settings.
+
+use nirf_store::{ObjectStoreConfig, StoreConfig};
+use serde::{Deserialize, Serialize};
+
+/// `[ingest]` settings, with the store and object store it writes to.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct IngestConfig {
+    /// Address to listen on; port 0 picks a free one.
+    pub listen: String,
+    /// Largest gRPC message accepted, bytes (a chunk and its fields).
+    pub max_message_bytes: usize,
+    /// Largest frame payload, bytes.
+    pub max_frame_bytes: u64,
+    /// Frame indices must be below this.
+    pub max_frames: u32,
+    /// Upload streams one device may have open at once.
+    pub streams_per_device: usize,
+    /// The database.
+    pub store: StoreConfig,
+    /// Where frame payloads go.
+    pub objects: ObjectStoreConfig,
+}
+
+impl Default for IngestConfig {
+    fn default() -> Self {
+        IngestConfig {
+            listen: "0.0.0.0:50051".into(),
+            max_message_bytes: 2 << 20,
+            max_frame_bytes: 8 << 20,
+            max_frames: 100_000,
+            streams_per_device: 4,
+            store: StoreConfig::default(),
+            objects: ObjectStoreConfig::default(),
+        }
+    }
+}
+
+impl IngestConfig {
+    /// Checks the settings.
+    pub fn validate(&self) -> anyhow::Result<()> {
+        anyhow::ensure!(
+            self.max_message_bytes >= 64 << 10,
+            "ingest.max_message_bytes is {}, expected at least 65536",
+            self.max_message_bytes
+        );
+        anyhow::ensure!(self.max_frame_bytes > 0, "ingest.max_frame_bytes is 0");
+        anyhow::ensure!(self.max_frames > 0, "ingest.max_frames is 0");
+        anyhow::ensure!(
+            self.streams_per_device > 0,
+            "ingest.streams_per_device is 0"
+        );
+        self.store.validate()?;
+        Ok(())
+    }
+}

@@ -1,0 +1,19 @@
+//! The ingest service: edge agents authenticate with a device token, open scans, stream frames
+//! in chunks (each frame checked for size, shape, index, checksum and codec, stored once in the
+//! object store and then as a row) and commit scans, which queues their first job stage.
+//!
+//! # Layout
+//! - [`app`]: [`build`] and [`App`] (`port()`, `run_until(shutdown)`).
+//! - [`service`]: the `nirf.v1.Ingest` implementation.
+//! - [`config`]: the settings, [`IngestConfig`].
+//! - [`status`]: the one mapping of errors to gRPC statuses.
+//! - [`metrics`]: counters in Prometheus' text format.
+
+pub mod app;
+pub mod config;
+pub mod metrics;
+pub mod service;
+pub mod status;
+
+pub use app::{App, build};
+pub use config::IngestConfig;

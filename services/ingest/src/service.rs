@@ -1,0 +1,494 @@
+//! The `nirf.v1.Ingest` service.
+
+use std::collections::HashMap;
+use std::sync::{Arc, Mutex};
+use std::time::Instant;
+
+use bytes::Bytes;
+use nirf_rpc::v1::ingest_server::Ingest;
+use nirf_rpc::v1::{
+    CommitScanRequest, CommitScanResponse, FrameChunk, FrameResult, ListFramesRequest,
+    ListFramesResponse, OpenScanRequest, OpenScanResponse, ScanStatusRequest, ScanStatusResponse,
+    UploadFramesResponse,
+};
+use nirf_store::model::{FrameInsert, FrameRecord, NewScan, payload_checksum};
+use nirf_store::{
+    FrameObjects, Principal, PutOutcome, ScanRepository, SqlStore, Subject, TenancyRepository,
+};
+use nirf_tof::codec::{self, CODEC_NAME, CodecLimits};
+use tokio::sync::{OwnedSemaphorePermit, Semaphore};
+use tonic::{Request, Response, Status, Streaming};
+
+use crate::config::IngestConfig;
+use crate::metrics::IngestMetrics;
+use crate::status::{code_number, codec_status, store_status};
+
+/// The service's state, shared by all calls.
+pub struct IngestService {
+    store: SqlStore,
+    objects: FrameObjects,
+    config: IngestConfig,
+    metrics: Arc<IngestMetrics>,
+    device_streams: Mutex<HashMap<i64, Arc<Semaphore>>>,
+}
+
+/// The sensor shape frames of a scan must have.
+struct SensorShape {
+    width: u32,
+    height: u32,
+    full_scale: u16,
+}
+
+fn sensor_shape(scan: &nirf_store::model::Scan) -> Result<SensorShape, Status> {
+    let s = &scan.sensor;
+    let get = |k: &str| s.get(k).and_then(serde_json::Value::as_u64);
+    match (get("width"), get("height"), get("full_scale")) {
+        (Some(w), Some(h), Some(f)) => Ok(SensorShape {
+            width: w as u32,
+            height: h as u32,
+            full_scale: f as u16,
+        }),
+        _ => Err(Status::internal(format!(
+            "scan {} has no sensor shape",
+            scan.id
+        ))),
+    }
+}
+
+/// One frame being received.
+struct PendingFrame {
+    index: u32,
+    time_s: f64,
+    pose: Option<serde_json::Value>,
+    codec: String,
+    declared: u64,
+    data: Vec<u8>,
+    /// Set once the frame is known bad; its remaining chunks are skipped.
+    refused: Option<Status>,
+    started: Instant,
+}
+
+impl IngestService {
+    /// A service over `store` and `objects`.
+    pub fn new(
+        store: SqlStore,
+        objects: FrameObjects,
+        config: IngestConfig,
+        metrics: Arc<IngestMetrics>,
+    ) -> Self {
+        IngestService {
+            store,
+            objects,
+            config,
+            metrics,
+            device_streams: Mutex::new(HashMap::new()),
+        }
+    }
+
+    /// The principal of a call's bearer token.
+    async fn principal<T>(&self, req: &Request<T>) -> Result<Principal, Status> {
+        let refuse = |m: &str| {
+            IngestMetrics::inc(&self.metrics.auth_refused);
+            Status::unauthenticated(m.to_string())
+        };
+        let header = req
+            .metadata()
+            .get("authorization")
+            .ok_or_else(|| refuse("missing authorization metadata: expected Bearer <token>"))?;
+        let text = header
+            .to_str()
+            .map_err(|_| refuse("authorization metadata is not ASCII"))?;
+        let token = text
+            .strip_prefix("Bearer ")
+            .ok_or_else(|| refuse("authorization metadata: expected Bearer <token>"))?;
+        self.store.authenticate(token).await.map_err(|e| {
+            IngestMetrics::inc(&self.metrics.auth_refused);
+            store_status(e)
+        })
+    }
+
+    fn device_permit(&self, p: &Principal) -> Result<OwnedSemaphorePermit, Status> {
+        let Subject::Device { device_id, .. } = p.subject else {
+            return Err(Status::permission_denied(format!(
+                "{} is not a device",
+                p.actor()
+            )));
+        };
+        let sem = {
+            let mut map = self
+                .device_streams
+                .lock()
+                .map_err(|_| Status::internal("stream table poisoned"))?;
+            map.entry(device_id)
+                .or_insert_with(|| Arc::new(Semaphore::new(self.config.streams_per_device)))
+                .clone()
+        };
+        sem.try_acquire_owned().map_err(|_| {
+            IngestMetrics::inc(&self.metrics.streams_refused);
+            Status::resource_exhausted(format!(
+                "device {device_id} already has {} upload streams open",
+                self.config.streams_per_device
+            ))
+        })
+    }
+
+    /// Checks and stores one complete frame; the result says what happened.
+    async fn finish_frame(
+        &self,
+        p: &Principal,
+        scan_id: i64,
+        shape: &SensorShape,
+        frame: PendingFrame,
+        sha256: &str,
+    ) -> FrameResult {
+        let index = frame.index;
+        let outcome = self.store_frame(p, scan_id, shape, &frame, sha256).await;
+        let latency = frame.started.elapsed().as_micros() as u64;
+        match outcome {
+            Ok(duplicate) => {
+                let m = &self.metrics;
+                if duplicate {
+                    IngestMetrics::inc(&m.frames_duplicate);
+                } else {
+                    IngestMetrics::inc(&m.frames_stored);
+                    m.bytes_stored.fetch_add(
+                        frame.data.len() as u64,
+                        std::sync::atomic::Ordering::Relaxed,
+                    );
+                    m.frame_latency_us_sum
+                        .fetch_add(latency, std::sync::atomic::Ordering::Relaxed);
+                }
+                FrameResult {
+                    frame_index: index,
+                    code: 0,
+                    message: String::new(),
+                    duplicate,
+                }
+            }
+            Err(status) => {
+                IngestMetrics::inc(&self.metrics.frames_refused);
+                tracing::warn!(scan_id, frame = index, code = ?status.code(), message = status.message(), "frame refused");
+                FrameResult {
+                    frame_index: index,
+                    code: code_number(status.code()),
+                    message: status.message().to_string(),
+                    duplicate: false,
+                }
+            }
+        }
+    }
+
+    async fn store_frame(
+        &self,
+        p: &Principal,
+        scan_id: i64,
+        shape: &SensorShape,
+        frame: &PendingFrame,
+        sha256: &str,
+    ) -> Result<bool, Status> {
+        let index = frame.index;
+        if let Some(status) = &frame.refused {
+            return Err(status.clone());
+        }
+        if frame.data.len() as u64 != frame.declared {
+            return Err(Status::invalid_argument(format!(
+                "frame {index}: received {} bytes, frame_size declares {}",
+                frame.data.len(),
+                frame.declared
+            )));
+        }
+        let actual = payload_checksum(&frame.data);
+        if !actual.eq_ignore_ascii_case(sha256) {
+            return Err(Status::data_loss(format!(
+                "frame {index}: sha256 is {actual}, the upload declares {sha256}"
+            )));
+        }
+        let limits = CodecLimits::default();
+        let decoded = codec::decode_for_sensor(&frame.data, shape.width, shape.height, &limits)
+            .map_err(|e| {
+                let s = codec_status(&e);
+                Status::new(s.code(), format!("frame {index}: {}", s.message()))
+            })?;
+        if decoded.full_scale != shape.full_scale {
+            return Err(Status::invalid_argument(format!(
+                "frame {index}: full scale {}, the sensor's is {}",
+                decoded.full_scale, shape.full_scale
+            )));
+        }
+        let key = FrameObjects::frame_key(p.tenant_id, scan_id, i64::from(index));
+        match self
+            .objects
+            .put_once(&key, Bytes::from(frame.data.clone()))
+            .await
+        {
+            Ok(PutOutcome::Created | PutOutcome::AlreadyPresent) => {}
+            Err(nirf_store::StoreError::Conflict(m)) => {
+                return Err(Status::already_exists(format!("frame {index}: {m}")));
+            }
+            Err(e) => return Err(store_status(e)),
+        }
+        let record = FrameRecord {
+            scan_id,
+            frame_index: i64::from(index),
+            time_s: frame.time_s,
+            pose: frame.pose.clone(),
+            object_key: key,
+            size_bytes: frame.data.len() as i64,
+            checksum: actual,
+            codec: frame.codec.clone(),
+        };
+        match self.store.record_frame(p, &record).await {
+            Ok(FrameInsert::Inserted) => Ok(false),
+            Ok(FrameInsert::Duplicate) => Ok(true),
+            Err(nirf_store::StoreError::Conflict(m)) => {
+                Err(Status::already_exists(format!("frame {index}: {m}")))
+            }
+            Err(e) => Err(store_status(e)),
+        }
+    }
+
+    /// Starts a frame from its first chunk.
+    fn begin_frame(&self, c: &FrameChunk) -> PendingFrame {
+        let mut refused = None;
+        if c.frame_index >= self.config.max_frames {
+            refused = Some(Status::invalid_argument(format!(
+                "frame {}: index is at or above the limit of {}",
+                c.frame_index, self.config.max_frames
+            )));
+        } else if c.codec != CODEC_NAME {
+            refused = Some(Status::invalid_argument(format!(
+                "frame {}: codec {:?}, expected {CODEC_NAME}",
+                c.frame_index, c.codec
+            )));
+        } else if c.frame_size == 0 || c.frame_size > self.config.max_frame_bytes {
+            refused = Some(Status::invalid_argument(format!(
+                "frame {}: frame_size {} bytes, expected 1 to {}",
+                c.frame_index, c.frame_size, self.config.max_frame_bytes
+            )));
+        } else if !c.time_s.is_finite() {
+            refused = Some(Status::invalid_argument(format!(
+                "frame {}: time_s is not finite",
+                c.frame_index
+            )));
+        }
+        let pose = match &c.pose {
+            Some(p) if p.rotation.len() == 9 && p.translation.len() == 3 => {
+                Some(serde_json::json!({ "rotation": p.rotation, "translation": p.translation }))
+            }
+            Some(p) => {
+                refused = refused.or(Some(Status::invalid_argument(format!(
+                    "frame {}: pose has {} rotation and {} translation values, expected 9 and 3",
+                    c.frame_index,
+                    p.rotation.len(),
+                    p.translation.len()
+                ))));
+                None
+            }
+            None => None,
+        };
+        PendingFrame {
+            index: c.frame_index,
+            time_s: c.time_s,
+            pose,
+            codec: c.codec.clone(),
+            declared: c.frame_size,
+            data: Vec::with_capacity(if refused.is_none() {
+                c.frame_size as usize
+            } else {
+                0
+            }),
+            refused,
+            started: Instant::now(),
+        }
+    }
+}
+
+fn sensor_json(s: &nirf_rpc::v1::SensorInfo) -> Result<serde_json::Value, Status> {
+    let bad = |m: String| Err(Status::invalid_argument(format!("sensor: {m}")));
+    if !(1..=4096).contains(&s.width) || !(1..=4096).contains(&s.height) {
+        return bad(format!(
+            "{} x {} pixels, expected 1 to 4096 each",
+            s.width, s.height
+        ));
+    }
+    if !(1..=u32::from(u16::MAX)).contains(&s.full_scale) {
+        return bad(format!("full_scale {}, expected 1 to 65535", s.full_scale));
+    }
+    if !(s.modulation_hz.is_finite() && s.modulation_hz > 0.0) {
+        return bad(format!(
+            "modulation_hz {}, expected a positive frequency",
+            s.modulation_hz
+        ));
+    }
+    if s.model.is_empty() || s.model.len() > 64 {
+        return bad("model: expected 1 to 64 characters".into());
+    }
+    Ok(serde_json::json!({
+        "model": s.model,
+        "width": s.width,
+        "height": s.height,
+        "modulation_hz": s.modulation_hz,
+        "full_scale": s.full_scale,
+        "fov_deg": s.fov_deg,
+    }))
+}
+
+#[tonic::async_trait]
+impl Ingest for IngestService {
+    async fn open_scan(
+        &self,
+        req: Request<OpenScanRequest>,
+    ) -> Result<Response<OpenScanResponse>, Status> {
+        let p = self.principal(&req).await?;
+        let r = req.into_inner();
+        let sensor = sensor_json(
+            r.sensor
+                .as_ref()
+                .ok_or_else(|| Status::invalid_argument("sensor: missing"))?,
+        )?;
+        let (scan, created) = self
+            .store
+            .open_scan(
+                &p,
+                &NewScan {
+                    idempotency_key: r.idempotency_key,
+                    sensor,
+                },
+            )
+            .await
+            .map_err(store_status)?;
+        tracing::info!(scan_id = scan.id, created, actor = %p.actor(), "scan opened");
+        Ok(Response::new(OpenScanResponse {
+            scan_id: scan.id,
+            created,
+        }))
+    }
+
+    async fn upload_frames(
+        &self,
+        req: Request<Streaming<FrameChunk>>,
+    ) -> Result<Response<UploadFramesResponse>, Status> {
+        let p = self.principal(&req).await?;
+        let _permit = self.device_permit(&p)?;
+        let mut stream = req.into_inner();
+        let mut results = Vec::new();
+        let mut scan: Option<(i64, SensorShape)> = None;
+        let mut pending: Option<PendingFrame> = None;
+        while let Some(chunk) = stream.message().await? {
+            let (scan_id, shape) = match &scan {
+                Some((id, _)) if *id != chunk.scan_id => {
+                    return Err(Status::invalid_argument(format!(
+                        "chunk of scan {} in a stream of scan {id}: one scan per stream",
+                        chunk.scan_id
+                    )));
+                }
+                Some((id, shape)) => (*id, shape),
+                None => {
+                    let s = self
+                        .store
+                        .scan(&p, chunk.scan_id)
+                        .await
+                        .map_err(store_status)?;
+                    scan = Some((s.id, sensor_shape(&s)?));
+                    let (id, shape) = scan
+                        .as_ref()
+                        .map(|(i, s)| (*i, s))
+                        .ok_or_else(|| Status::internal("scan"))?;
+                    (id, shape)
+                }
+            };
+            let frame = match pending.as_mut() {
+                Some(f) if f.index != chunk.frame_index => {
+                    return Err(Status::invalid_argument(format!(
+                        "chunk of frame {} before the last chunk of frame {}: frames may not interleave",
+                        chunk.frame_index, f.index
+                    )));
+                }
+                Some(f) => f,
+                None => pending.insert(self.begin_frame(&chunk)),
+            };
+            if frame.refused.is_none() {
+                if frame.data.len() as u64 + chunk.data.len() as u64 > frame.declared {
+                    frame.refused = Some(Status::invalid_argument(format!(
+                        "frame {}: more than the {} bytes frame_size declares",
+                        frame.index, frame.declared
+                    )));
+                    frame.data = Vec::new();
+                } else {
+                    frame.data.extend_from_slice(&chunk.data);
+                }
+            }
+            if chunk.last
+                && let Some(done) = pending.take()
+            {
+                results.push(
+                    self.finish_frame(&p, scan_id, shape, done, &chunk.sha256)
+                        .await,
+                );
+            }
+        }
+        if let Some(f) = pending {
+            return Err(Status::invalid_argument(format!(
+                "the stream ended inside frame {} (no last chunk); frames before it are stored",
+                f.index
+            )));
+        }
+        let stored = results.iter().filter(|r| r.code == 0).count() as u32;
+        let refused = results.len() as u32 - stored;
+        Ok(Response::new(UploadFramesResponse {
+            frames: results,
+            stored,
+            refused,
+        }))
+    }
+
+    async fn list_frames(
+        &self,
+        req: Request<ListFramesRequest>,
+    ) -> Result<Response<ListFramesResponse>, Status> {
+        let p = self.principal(&req).await?;
+        let frames = self
+            .store
+            .frames(&p, req.get_ref().scan_id)
+            .await
+            .map_err(store_status)?;
+        Ok(Response::new(ListFramesResponse {
+            frame_indices: frames.iter().map(|f| f.frame_index as u32).collect(),
+            sha256: frames.into_iter().map(|f| f.checksum).collect(),
+        }))
+    }
+
+    async fn commit_scan(
+        &self,
+        req: Request<CommitScanRequest>,
+    ) -> Result<Response<CommitScanResponse>, Status> {
+        let p = self.principal(&req).await?;
+        let r = req.into_inner();
+        let job = self
+            .store
+            .commit_scan(&p, r.scan_id, i64::from(r.expected_frames), &r.digest)
+            .await
+            .map_err(store_status)?;
+        tracing::info!(scan_id = r.scan_id, job_id = job.id(), "scan committed");
+        Ok(Response::new(CommitScanResponse {
+            job_id: job.id(),
+            created: matches!(job, nirf_store::Enqueued::New(_)),
+        }))
+    }
+
+    async fn scan_status(
+        &self,
+        req: Request<ScanStatusRequest>,
+    ) -> Result<Response<ScanStatusResponse>, Status> {
+        let p = self.principal(&req).await?;
+        let id = req.get_ref().scan_id;
+        let scan = self.store.scan(&p, id).await.map_err(store_status)?;
+        let frames = self.store.frames(&p, id).await.map_err(store_status)?;
+        Ok(Response::new(ScanStatusResponse {
+            scan_id: scan.id,
+            state: scan.state.as_str().into(),
+            progress: scan.progress,
+            frames_stored: frames.len() as u32,
+        }))
+    }
+}
