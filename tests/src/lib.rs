@@ -1,9 +1,12 @@
-//! Tests that span crates and processes: the bundle as other tools read it.
+//! Tests that span crates and processes: the bundle and the wire contract as other tools use them.
 //!
 //! Layout:
 //! - `tests/python_reader.rs`: a Python script (numpy, Pillow) reads simulated bundles and
 //!   checks their phase outputs against what Rust wrote;
 //! - `python/check_bundle.py`: that script;
+//! - `tests/python_ingest.rs`: a Python gRPC client (grpcio-tools, stubs generated from
+//!   `proto/` at run time) uploads a scan to the real ingest service;
+//! - `python/ingest_client.py`: that client;
 //! - this library: helpers the tests share.
 
 use std::path::{Path, PathBuf};

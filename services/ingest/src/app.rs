@@ -20,7 +20,9 @@ pub struct App {
     service: IngestService,
     max_message_bytes: usize,
     metrics: Arc<IngestMetrics>,
+    metrics_listener: Option<TcpListener>,
     port: u16,
+    metrics_port: Option<u16>,
 }
 
 /// Validates the config, opens (and migrates) the store and the object store, binds the port.
@@ -37,6 +39,19 @@ pub async fn build(config: IngestConfig) -> anyhow::Result<App> {
         .local_addr()
         .context("reading the bound address")?
         .port();
+    let metrics_listener = if config.metrics_listen.is_empty() {
+        None
+    } else {
+        Some(
+            TcpListener::bind(&config.metrics_listen)
+                .await
+                .with_context(|| format!("binding the metrics port {}", config.metrics_listen))?,
+        )
+    };
+    let metrics_port = metrics_listener
+        .as_ref()
+        .and_then(|l| l.local_addr().ok())
+        .map(|a| a.port());
     let metrics = Arc::new(IngestMetrics::default());
     tracing::info!(port, objects = objects.describe(), "ingest bound");
     Ok(App {
@@ -44,7 +59,9 @@ pub async fn build(config: IngestConfig) -> anyhow::Result<App> {
         max_message_bytes: config.max_message_bytes,
         service: IngestService::new(store, objects, config, metrics.clone()),
         metrics,
+        metrics_listener,
         port,
+        metrics_port,
     })
 }
 
@@ -52,6 +69,11 @@ impl App {
     /// The port it listens on.
     pub fn port(&self) -> u16 {
         self.port
+    }
+
+    /// The port of `/metrics`, when it is served.
+    pub fn metrics_port(&self) -> Option<u16> {
+        self.metrics_port
     }
 
     /// Its counters.
@@ -68,14 +90,21 @@ impl App {
             .register_encoded_file_descriptor_set(tonic_health::pb::FILE_DESCRIPTOR_SET)
             .build_v1()
             .context("building the reflection service")?;
+        let metrics_task = self
+            .metrics_listener
+            .map(|l| tokio::spawn(crate::metrics_http::serve(l, self.metrics.clone())));
         let ingest =
             IngestServer::new(self.service).max_decoding_message_size(self.max_message_bytes);
-        tonic::transport::Server::builder()
+        let served = tonic::transport::Server::builder()
             .add_service(health_service)
             .add_service(reflection)
             .add_service(ingest)
             .serve_with_incoming_shutdown(TcpListenerStream::new(self.listener), shutdown)
             .await
-            .context("serving gRPC")
+            .context("serving gRPC");
+        if let Some(task) = metrics_task {
+            task.abort();
+        }
+        served
     }
 }

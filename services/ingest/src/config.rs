@@ -9,6 +9,8 @@ use serde::{Deserialize, Serialize};
 pub struct IngestConfig {
     /// Address to listen on; port 0 picks a free one.
     pub listen: String,
+    /// Address of the plain-HTTP `/metrics` endpoint; empty for none.
+    pub metrics_listen: String,
     /// Largest gRPC message accepted, bytes (a chunk and its fields).
     pub max_message_bytes: usize,
     /// Largest frame payload, bytes.
@@ -27,6 +29,7 @@ impl Default for IngestConfig {
     fn default() -> Self {
         IngestConfig {
             listen: "0.0.0.0:50051".into(),
+            metrics_listen: "0.0.0.0:9464".into(),
             max_message_bytes: 2 << 20,
             max_frame_bytes: 8 << 20,
             max_frames: 100_000,

@@ -8,10 +8,12 @@
 //! - [`config`]: the settings, [`IngestConfig`].
 //! - [`status`]: the one mapping of errors to gRPC statuses.
 //! - [`metrics`]: counters in Prometheus' text format.
+//! - [`metrics_http`]: `GET /metrics` on its own port.
 
 pub mod app;
 pub mod config;
 pub mod metrics;
+pub mod metrics_http;
 pub mod service;
 pub mod status;
 

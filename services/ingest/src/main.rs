@@ -11,6 +11,13 @@ struct Args {
     /// Address to listen on.
     #[arg(long, env = "NIRF__INGEST__LISTEN", default_value = "0.0.0.0:50051")]
     listen: String,
+    /// Address of the plain-HTTP `/metrics` endpoint (empty for none).
+    #[arg(
+        long,
+        env = "NIRF__INGEST__METRICS_LISTEN",
+        default_value = "0.0.0.0:9464"
+    )]
+    metrics_listen: String,
     /// The database (`postgres://...` or `sqlite://...`).
     #[arg(
         long,

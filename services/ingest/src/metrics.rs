@@ -59,23 +59,50 @@ impl IngestMetrics {
                 "Calls with a missing or bad token.",
                 get(&self.auth_refused),
             ),
-            (
-                "nirf_ingest_frame_seconds_sum",
-                "Time to check and store frames, seconds.",
-                0,
-            ),
         ] {
-            out.push_str(&format!("# HELP {name} {help}\n"));
-            if name.ends_with("_sum") {
-                out.push_str(&format!(
-                    "# TYPE nirf_ingest_frame_seconds summary\n{name} {}\nnirf_ingest_frame_seconds_count {stored}\n",
-                    get(&self.frame_latency_us_sum) as f64 / 1e6
-                ));
-                let _ = value;
-            } else {
-                out.push_str(&format!("# TYPE {name} counter\n{name} {value}\n"));
-            }
+            out.push_str(&format!(
+                "# HELP {name} {help}\n# TYPE {name} counter\n{name} {value}\n"
+            ));
         }
+        out.push_str(&format!(
+            "# HELP nirf_ingest_frame_seconds Time to check and store a frame.\n\
+             # TYPE nirf_ingest_frame_seconds summary\n\
+             nirf_ingest_frame_seconds_sum {}\n\
+             nirf_ingest_frame_seconds_count {stored}\n",
+            get(&self.frame_latency_us_sum) as f64 / 1e6
+        ));
         out
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn render_lists_every_counter_with_its_value() {
+        let m = IngestMetrics::default();
+        IngestMetrics::inc(&m.frames_stored);
+        IngestMetrics::inc(&m.frames_stored);
+        IngestMetrics::inc(&m.frames_refused);
+        m.frame_latency_us_sum.store(1_500_000, Ordering::Relaxed);
+        let text = m.render();
+        assert!(
+            text.contains("nirf_ingest_frames_stored_total 2\n"),
+            "{text}"
+        );
+        assert!(
+            text.contains("nirf_ingest_frames_refused_total 1\n"),
+            "{text}"
+        );
+        assert!(
+            text.contains("nirf_ingest_frame_seconds_sum 1.5\n"),
+            "{text}"
+        );
+        assert!(
+            text.contains("nirf_ingest_frame_seconds_count 2\n"),
+            "{text}"
+        );
+        assert_eq!(text.matches("# TYPE").count(), 7);
     }
 }

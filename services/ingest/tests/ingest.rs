@@ -32,6 +32,7 @@ struct Harness {
     shutdown: Option<tokio::sync::oneshot::Sender<()>>,
     server: tokio::task::JoinHandle<anyhow::Result<()>>,
     metrics: std::sync::Arc<nirf_ingest::metrics::IngestMetrics>,
+    metrics_port: u16,
 }
 
 async fn device_token(store: &SqlStore, tenant: &str) -> String {
@@ -67,6 +68,7 @@ impl Harness {
         let objects_dir = tempfile::tempdir().expect("tmp");
         let config = IngestConfig {
             listen: "127.0.0.1:0".into(),
+            metrics_listen: "127.0.0.1:0".into(),
             store: StoreConfig::for_url(db.url.clone()),
             objects: ObjectStoreConfig {
                 url: objects_dir.path().display().to_string(),
@@ -76,6 +78,7 @@ impl Harness {
         };
         let app = nirf_ingest::build(config.clone()).await.expect("build");
         let port = app.port();
+        let metrics_port = app.metrics_port().expect("metrics served");
         let metrics = app.metrics();
         let (tx, rx) = tokio::sync::oneshot::channel::<()>();
         let server = tokio::spawn(app.run_until(async {
@@ -94,6 +97,7 @@ impl Harness {
             shutdown: Some(tx),
             server,
             metrics,
+            metrics_port,
         }
     }
 
@@ -305,6 +309,22 @@ async fn a_scan_is_uploaded_stored_byte_for_byte_and_queued_once() {
     );
     let text = h.metrics.render();
     assert!(text.contains("nirf_ingest_frames_stored_total 6"), "{text}");
+    // The same counters over HTTP, as Prometheus scrapes them.
+    let scraped = http_get(h.metrics_port, "/metrics").await;
+    assert!(scraped.starts_with("HTTP/1.1 200"), "{scraped}");
+    assert!(
+        scraped.contains("nirf_ingest_frames_stored_total 6"),
+        "{scraped}"
+    );
+    assert!(
+        scraped.contains("nirf_ingest_bytes_stored_total"),
+        "{scraped}"
+    );
+    assert!(
+        http_get(h.metrics_port, "/other")
+            .await
+            .starts_with("HTTP/1.1 404")
+    );
     h.stop().await;
 }
 
@@ -389,6 +409,18 @@ async fn a_cut_upload_resumes_with_nothing_lost_or_duplicated() {
     let files = walk(h.objects_dir.path());
     assert_eq!(files, 5, "one object per frame");
     h.stop().await;
+}
+
+async fn http_get(port: u16, path: &str) -> String {
+    use tokio::io::{AsyncReadExt, AsyncWriteExt};
+    let mut s = tokio::net::TcpStream::connect(("127.0.0.1", port))
+        .await
+        .expect("connect");
+    let req = format!("GET {path} HTTP/1.1\r\nHost: 127.0.0.1\r\nConnection: close\r\n\r\n");
+    s.write_all(req.as_bytes()).await.expect("write");
+    let mut out = String::new();
+    s.read_to_string(&mut out).await.expect("read");
+    out
 }
 
 fn walk(dir: &std::path::Path) -> usize {
