@@ -2,13 +2,11 @@
 //! against the real ingest service (port 0, a fresh PostgreSQL database).
 
 use std::path::Path;
-use std::time::Duration;
 
 use nirf_ingest::IngestConfig;
-use nirf_store::test_support::TestDatabase;
+use nirf_store::test_support::{TestDatabase, provision_device};
 use nirf_store::{
-    JobQueue, ObjectStoreConfig, Principal, ScanRepository, SqlStore, Stage, StoreConfig,
-    TenancyRepository, TokenSubject,
+    JobQueue, ObjectStoreConfig, ScanRepository, SqlStore, Stage, StoreConfig, TenancyRepository,
 };
 use nirf_tests::run_python;
 use nirf_tof::codec;
@@ -37,29 +35,9 @@ async fn a_python_grpc_client_uploads_and_commits_a_scan() {
         let _ = rx.await;
     }));
     let store = SqlStore::connect(&config.store).await.expect("store");
-    let tenant = store
-        .create_tenant("service:test", "acme")
+    let token = provision_device(&store, "acme")
         .await
-        .expect("tenant");
-    let admin = Principal::service(tenant.id, "test");
-    let site = store.create_site(&admin, "hq").await.expect("site");
-    let room = store
-        .create_room(&admin, site.id, "lab")
-        .await
-        .expect("room");
-    let device = store
-        .create_device(&admin, room.id, "agent")
-        .await
-        .expect("device");
-    let token = store
-        .issue_token(
-            &admin,
-            TokenSubject::Device(device.id),
-            &[],
-            Duration::from_secs(600),
-        )
-        .await
-        .expect("token")
+        .expect("provision")
         .token;
 
     let frames = dir.path().join("frames");

@@ -60,3 +60,50 @@ impl TestDatabase {
         .await
     }
 }
+
+/// A tenant provisioned for a test: a site `hq`, a room `lab`, a device `<tenant>-agent` and
+/// an hour-long device token.
+#[derive(Debug, Clone)]
+pub struct ProvisionedDevice {
+    /// The tenant.
+    pub tenant_id: i64,
+    /// A service principal of the tenant with every scope.
+    pub admin: crate::Principal,
+    /// The room.
+    pub room_id: i64,
+    /// The device.
+    pub device_id: i64,
+    /// The device's bearer token.
+    pub token: String,
+}
+
+/// Creates a tenant named `tenant` with one room and one device, and issues the device a token.
+pub async fn provision_device(
+    store: &crate::SqlStore,
+    tenant: &str,
+) -> StoreResult<ProvisionedDevice> {
+    use crate::TenancyRepository;
+    let t = store.create_tenant("service:test", tenant).await?;
+    let admin = crate::Principal::service(t.id, "test");
+    let site = store.create_site(&admin, "hq").await?;
+    let room = store.create_room(&admin, site.id, "lab").await?;
+    let device = store
+        .create_device(&admin, room.id, &format!("{tenant}-agent"))
+        .await?;
+    let token = store
+        .issue_token(
+            &admin,
+            crate::TokenSubject::Device(device.id),
+            &[],
+            std::time::Duration::from_secs(3600),
+        )
+        .await?
+        .token;
+    Ok(ProvisionedDevice {
+        tenant_id: t.id,
+        admin,
+        room_id: room.id,
+        device_id: device.id,
+        token,
+    })
+}

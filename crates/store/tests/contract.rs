@@ -13,7 +13,7 @@ use nirf_store::model::{
 };
 use nirf_store::queue::StageOutput;
 use nirf_store::sql::migrate;
-use nirf_store::test_support::TestDatabase;
+use nirf_store::test_support::{TestDatabase, provision_device};
 use nirf_store::{
     AuditLog, Enqueued, FailOutcome, JobQueue, JobState, NewJob, Principal, QueueConfig,
     ScanRepository, Scope, SqlStore, Stage, StoreConfig, StoreError, TenancyRepository,
@@ -81,36 +81,14 @@ struct Fixture {
 }
 
 async fn fixture(store: &SqlStore, tenant: &str) -> Fixture {
-    let t = store
-        .create_tenant("service:test", tenant)
-        .await
-        .expect("tenant");
-    let admin = Principal::service(t.id, "test-admin");
-    let site = store.create_site(&admin, "hq").await.expect("site");
-    let room = store
-        .create_room(&admin, site.id, "board room")
-        .await
-        .expect("room");
-    let device = store
-        .create_device(&admin, room.id, &format!("{tenant}-agent"))
-        .await
-        .expect("device");
+    let d = provision_device(store, tenant).await.expect("provision");
     let operator = store
-        .create_operator(&admin, "ana")
+        .create_operator(&d.admin, "ana")
         .await
         .expect("operator");
-    let dt = store
-        .issue_token(
-            &admin,
-            TokenSubject::Device(device.id),
-            &[],
-            Duration::from_secs(3600),
-        )
-        .await
-        .expect("device token");
     let ot = store
         .issue_token(
-            &admin,
+            &d.admin,
             TokenSubject::Operator(operator.id),
             &[],
             Duration::from_secs(3600),
@@ -118,10 +96,10 @@ async fn fixture(store: &SqlStore, tenant: &str) -> Fixture {
         .await
         .expect("operator token");
     Fixture {
-        admin,
-        device: store.authenticate(&dt.token).await.expect("device auth"),
+        device: store.authenticate(&d.token).await.expect("device auth"),
         operator: store.authenticate(&ot.token).await.expect("operator auth"),
-        device_token: dt.token,
+        device_token: d.token,
+        admin: d.admin,
     }
 }
 

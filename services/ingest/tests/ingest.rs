@@ -10,10 +10,9 @@ use nirf_rpc::v1::{
     SensorInfo, UploadFramesResponse,
 };
 use nirf_store::model::{payload_checksum, scan_digest};
-use nirf_store::test_support::TestDatabase;
+use nirf_store::test_support::{TestDatabase, provision_device};
 use nirf_store::{
-    FrameObjects, JobQueue, ObjectStoreConfig, Principal, SqlStore, Stage, StoreConfig,
-    TenancyRepository, TokenSubject,
+    FrameObjects, JobQueue, ObjectStoreConfig, SqlStore, Stage, StoreConfig, TenancyRepository,
 };
 use nirf_tof::codec;
 use nirf_tof::frame::TapFrame;
@@ -36,29 +35,9 @@ struct Harness {
 }
 
 async fn device_token(store: &SqlStore, tenant: &str) -> String {
-    let t = store
-        .create_tenant("service:test", tenant)
+    provision_device(store, tenant)
         .await
-        .expect("tenant");
-    let admin = Principal::service(t.id, "test");
-    let site = store.create_site(&admin, "hq").await.expect("site");
-    let room = store
-        .create_room(&admin, site.id, "lab")
-        .await
-        .expect("room");
-    let dev = store
-        .create_device(&admin, room.id, &format!("{tenant}-agent"))
-        .await
-        .expect("device");
-    store
-        .issue_token(
-            &admin,
-            TokenSubject::Device(dev.id),
-            &[],
-            Duration::from_secs(3600),
-        )
-        .await
-        .expect("token")
+        .expect("provision")
         .token
 }
 
