@@ -389,6 +389,13 @@ impl Ingest for IngestService {
                         .scan(&p, chunk.scan_id)
                         .await
                         .map_err(store_status)?;
+                    if s.state != nirf_store::model::ScanState::Open {
+                        return Err(Status::failed_precondition(format!(
+                            "scan {} is {}: frames are accepted only while it is open",
+                            s.id,
+                            s.state.as_str()
+                        )));
+                    }
                     scan = Some((s.id, sensor_shape(&s)?));
                     let (id, shape) = scan
                         .as_ref()

@@ -269,6 +269,11 @@ async fn a_scan_is_uploaded_stored_byte_for_byte_and_queued_once() {
         (commit.job_id, false),
         "the train job is queued once"
     );
+    // A committed scan takes no more frames.
+    let late = chunks(scan, 6, &payloads[0], &sums[0]);
+    let err = upload(&mut c, &h.token, late).await.expect_err("committed");
+    assert_eq!(err.code(), Code::FailedPrecondition);
+    assert!(err.message().contains("is committed"), "{}", err.message());
     let depth = h.store.queue_depth().await.expect("depth");
     assert_eq!(
         depth
