@@ -23,6 +23,7 @@ pub struct App {
     metrics_listener: Option<TcpListener>,
     port: u16,
     metrics_port: Option<u16>,
+    tls: Option<tonic::transport::Identity>,
 }
 
 /// Validates the config, opens (and migrates) the store and the object store, binds the port.
@@ -52,6 +53,18 @@ pub async fn build(config: IngestConfig) -> anyhow::Result<App> {
         .as_ref()
         .and_then(|l| l.local_addr().ok())
         .map(|a| a.port());
+    let tls = match (&config.tls_cert_path, &config.tls_key_path) {
+        (Some(cert), Some(key)) => {
+            let read = |p: &std::path::Path, what: &str| {
+                std::fs::read(p).with_context(|| format!("reading the TLS {what} {}", p.display()))
+            };
+            Some(tonic::transport::Identity::from_pem(
+                read(cert, "certificate")?,
+                read(key, "key")?,
+            ))
+        }
+        _ => None,
+    };
     let metrics = Arc::new(IngestMetrics::default());
     tracing::info!(port, objects = objects.describe(), "ingest bound");
     Ok(App {
@@ -62,6 +75,7 @@ pub async fn build(config: IngestConfig) -> anyhow::Result<App> {
         metrics_listener,
         port,
         metrics_port,
+        tls,
     })
 }
 
@@ -95,7 +109,13 @@ impl App {
             .map(|l| tokio::spawn(crate::metrics_http::serve(l, self.metrics.clone())));
         let ingest =
             IngestServer::new(self.service).max_decoding_message_size(self.max_message_bytes);
-        let served = tonic::transport::Server::builder()
+        let mut server = tonic::transport::Server::builder();
+        if let Some(identity) = self.tls {
+            server = server
+                .tls_config(tonic::transport::ServerTlsConfig::new().identity(identity))
+                .context("configuring TLS (is the certificate and key PEM?)")?;
+        }
+        let served = server
             .add_service(health_service)
             .add_service(reflection)
             .add_service(ingest)

@@ -9,6 +9,10 @@ use serde::{Deserialize, Serialize};
 pub struct IngestConfig {
     /// Address to listen on; port 0 picks a free one.
     pub listen: String,
+    /// PEM certificate chain for TLS; with `tls_key_path`, the service speaks only TLS.
+    pub tls_cert_path: Option<std::path::PathBuf>,
+    /// PEM private key for TLS.
+    pub tls_key_path: Option<std::path::PathBuf>,
     /// Address of the plain-HTTP `/metrics` endpoint; empty for none.
     pub metrics_listen: String,
     /// Largest gRPC message accepted, bytes (a chunk and its fields).
@@ -30,6 +34,8 @@ impl Default for IngestConfig {
         IngestConfig {
             listen: "0.0.0.0:50051".into(),
             metrics_listen: "0.0.0.0:9464".into(),
+            tls_cert_path: None,
+            tls_key_path: None,
             max_message_bytes: 2 << 20,
             max_frame_bytes: 8 << 20,
             max_frames: 100_000,
@@ -53,6 +59,10 @@ impl IngestConfig {
         anyhow::ensure!(
             self.streams_per_device > 0,
             "ingest.streams_per_device is 0"
+        );
+        anyhow::ensure!(
+            self.tls_cert_path.is_some() == self.tls_key_path.is_some(),
+            "ingest.tls_cert_path and ingest.tls_key_path go together: give both or neither"
         );
         self.store.validate()?;
         Ok(())

@@ -18,6 +18,12 @@ struct Args {
         default_value = "0.0.0.0:9464"
     )]
     metrics_listen: String,
+    /// PEM certificate chain: serve TLS (with --tls-key).
+    #[arg(long, env = "NIRF__INGEST__TLS_CERT_PATH")]
+    tls_cert: Option<std::path::PathBuf>,
+    /// PEM private key for --tls-cert.
+    #[arg(long, env = "NIRF__INGEST__TLS_KEY_PATH")]
+    tls_key: Option<std::path::PathBuf>,
     /// The database (`postgres://...` or `sqlite://...`).
     #[arg(
         long,

@@ -563,3 +563,64 @@ async fn bad_calls_and_bad_frames_are_refused_with_their_status() {
     );
     h.stop().await;
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn with_a_certificate_the_service_speaks_only_tls() {
+    let db = TestDatabase::create("ingest_tls").await.expect("database");
+    let dir = tempfile::tempdir().expect("tmp");
+    let certified =
+        rcgen::generate_simple_self_signed(vec!["localhost".to_string()]).expect("cert");
+    let cert_pem = certified.cert.pem();
+    let (cert, key) = (dir.path().join("cert.pem"), dir.path().join("key.pem"));
+    std::fs::write(&cert, &cert_pem).expect("write cert");
+    std::fs::write(&key, certified.signing_key.serialize_pem()).expect("write key");
+    let config = IngestConfig {
+        listen: "127.0.0.1:0".into(),
+        metrics_listen: String::new(),
+        tls_cert_path: Some(cert),
+        tls_key_path: Some(key),
+        store: StoreConfig::for_url(db.url.clone()),
+        objects: ObjectStoreConfig {
+            url: dir.path().join("objects").display().to_string(),
+            ..ObjectStoreConfig::default()
+        },
+        ..IngestConfig::default()
+    };
+    let app = nirf_ingest::build(config.clone()).await.expect("build");
+    let port = app.port();
+    let (tx, rx) = tokio::sync::oneshot::channel::<()>();
+    let server = tokio::spawn(app.run_until(async {
+        let _ = rx.await;
+    }));
+    let store = SqlStore::connect(&config.store).await.expect("store");
+    let token = device_token(&store, "acme").await;
+
+    let tls = tonic::transport::ClientTlsConfig::new()
+        .ca_certificate(tonic::transport::Certificate::from_pem(&cert_pem))
+        .domain_name("localhost");
+    let channel = Channel::from_shared(format!("https://127.0.0.1:{port}"))
+        .expect("uri")
+        .tls_config(tls)
+        .expect("tls")
+        .connect()
+        .await
+        .expect("TLS connect");
+    let mut c = IngestClient::new(channel);
+    let scan = open(&mut c, &token, "tls-sweep").await;
+    assert!(scan > 0);
+    // A plaintext client gets nowhere.
+    let plain = async {
+        let mut p = IngestClient::connect(format!("http://127.0.0.1:{port}")).await?;
+        p.scan_status(authed(&token, ScanStatusRequest { scan_id: scan }))
+            .await
+            .map_err(|e| -> Box<dyn std::error::Error> { Box::new(e) })?;
+        Ok::<(), Box<dyn std::error::Error>>(())
+    };
+    let refused = tokio::time::timeout(Duration::from_secs(10), plain).await;
+    assert!(matches!(refused, Ok(Err(_))), "plaintext was served");
+
+    let _ = tx.send(());
+    server.await.expect("server task").expect("served");
+    store.close().await;
+    db.drop_database().await.expect("drop");
+}
