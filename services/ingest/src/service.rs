@@ -141,9 +141,9 @@ impl IngestService {
         frame: PendingFrame,
         sha256: &str,
     ) -> FrameResult {
-        let index = frame.index;
-        let outcome = self.store_frame(p, scan_id, shape, &frame, sha256).await;
-        let latency = frame.started.elapsed().as_micros() as u64;
+        let (index, size, started) = (frame.index, frame.data.len() as u64, frame.started);
+        let outcome = self.store_frame(p, scan_id, shape, frame, sha256).await;
+        let latency = started.elapsed().as_micros() as u64;
         match outcome {
             Ok(duplicate) => {
                 let m = &self.metrics;
@@ -151,10 +151,8 @@ impl IngestService {
                     IngestMetrics::inc(&m.frames_duplicate);
                 } else {
                     IngestMetrics::inc(&m.frames_stored);
-                    m.bytes_stored.fetch_add(
-                        frame.data.len() as u64,
-                        std::sync::atomic::Ordering::Relaxed,
-                    );
+                    m.bytes_stored
+                        .fetch_add(size, std::sync::atomic::Ordering::Relaxed);
                     m.frame_latency_us_sum
                         .fetch_add(latency, std::sync::atomic::Ordering::Relaxed);
                 }
@@ -183,12 +181,12 @@ impl IngestService {
         p: &Principal,
         scan_id: i64,
         shape: &SensorShape,
-        frame: &PendingFrame,
+        frame: PendingFrame,
         sha256: &str,
     ) -> Result<bool, Status> {
         let index = frame.index;
-        if let Some(status) = &frame.refused {
-            return Err(status.clone());
+        if let Some(status) = frame.refused {
+            return Err(status);
         }
         if frame.data.len() as u64 != frame.declared {
             return Err(Status::invalid_argument(format!(
@@ -215,12 +213,10 @@ impl IngestService {
                 decoded.full_scale, shape.full_scale
             )));
         }
+        let size_bytes = frame.data.len() as i64;
         let key = FrameObjects::frame_key(p.tenant_id, scan_id, i64::from(index));
-        match self
-            .objects
-            .put_once(&key, Bytes::from(frame.data.clone()))
-            .await
-        {
+        // The payload moves into the object store; it is not copied.
+        match self.objects.put_once(&key, Bytes::from(frame.data)).await {
             Ok(PutOutcome::Created | PutOutcome::AlreadyPresent) => {}
             Err(nirf_store::StoreError::Conflict(m)) => {
                 return Err(Status::already_exists(format!("frame {index}: {m}")));
@@ -231,11 +227,11 @@ impl IngestService {
             scan_id,
             frame_index: i64::from(index),
             time_s: frame.time_s,
-            pose: frame.pose.clone(),
+            pose: frame.pose,
             object_key: key,
-            size_bytes: frame.data.len() as i64,
+            size_bytes,
             checksum: actual,
-            codec: frame.codec.clone(),
+            codec: frame.codec,
         };
         match self.store.record_frame(p, &record).await {
             Ok(FrameInsert::Inserted) => Ok(false),
@@ -245,6 +241,23 @@ impl IngestService {
             }
             Err(e) => Err(store_status(e)),
         }
+    }
+
+    /// The scan a stream's first chunk names: visible to the device and still open.
+    async fn scan_for_upload(
+        &self,
+        p: &Principal,
+        scan_id: i64,
+    ) -> Result<(i64, SensorShape), Status> {
+        let s = self.store.scan(p, scan_id).await.map_err(store_status)?;
+        if s.state != nirf_store::model::ScanState::Open {
+            return Err(Status::failed_precondition(format!(
+                "scan {} is {}: frames are accepted only while it is open",
+                s.id,
+                s.state.as_str()
+            )));
+        }
+        Ok((s.id, sensor_shape(&s)?))
     }
 
     /// Starts a frame from its first chunk.
@@ -375,35 +388,18 @@ impl Ingest for IngestService {
         let mut scan: Option<(i64, SensorShape)> = None;
         let mut pending: Option<PendingFrame> = None;
         while let Some(chunk) = stream.message().await? {
-            let (scan_id, shape) = match &scan {
-                Some((id, _)) if *id != chunk.scan_id => {
-                    return Err(Status::invalid_argument(format!(
-                        "chunk of scan {} in a stream of scan {id}: one scan per stream",
-                        chunk.scan_id
-                    )));
-                }
-                Some((id, shape)) => (*id, shape),
-                None => {
-                    let s = self
-                        .store
-                        .scan(&p, chunk.scan_id)
-                        .await
-                        .map_err(store_status)?;
-                    if s.state != nirf_store::model::ScanState::Open {
-                        return Err(Status::failed_precondition(format!(
-                            "scan {} is {}: frames are accepted only while it is open",
-                            s.id,
-                            s.state.as_str()
-                        )));
-                    }
-                    scan = Some((s.id, sensor_shape(&s)?));
-                    let (id, shape) = scan
-                        .as_ref()
-                        .map(|(i, s)| (*i, s))
-                        .ok_or_else(|| Status::internal("scan"))?;
-                    (id, shape)
-                }
+            if scan.is_none() {
+                scan = Some(self.scan_for_upload(&p, chunk.scan_id).await?);
+            }
+            let Some((scan_id, shape)) = scan.as_ref().map(|(id, shape)| (*id, shape)) else {
+                return Err(Status::internal("upload stream lost its scan"));
             };
+            if scan_id != chunk.scan_id {
+                return Err(Status::invalid_argument(format!(
+                    "chunk of scan {} in a stream of scan {scan_id}: one scan per stream",
+                    chunk.scan_id
+                )));
+            }
             let frame = match pending.as_mut() {
                 Some(f) if f.index != chunk.frame_index => {
                     return Err(Status::invalid_argument(format!(
