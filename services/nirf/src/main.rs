@@ -4,6 +4,8 @@
 //! - `simulate`: `nirf simulate`, simulated scans with truth;
 //! - `inspect`: `nirf inspect`, a bundle's summary and previews;
 //! - `train`: `nirf train` and `nirf render`, the field;
+//! - `detect`: `nirf detect`, NIRF's detector or the combined-filter baseline;
+//! - `eval`: `nirf eval`, the evaluation suite and its table;
 //! - `mesh`: `nirf mesh`, the field's density as glTF;
 //! - `migrate`: `nirf migrate`, the store's schema;
 //! - `bench`, `bench_codec`, `bench_queue`: `nirf bench ...`, benchmarks that print numbers;
@@ -13,6 +15,8 @@
 mod bench;
 mod bench_codec;
 mod bench_queue;
+mod detect;
+mod eval;
 mod inspect;
 mod logging;
 mod mesh;
@@ -42,6 +46,10 @@ enum Command {
     Inspect(inspect::InspectArgs),
     /// Train a field on a bundle and write a checkpoint.
     Train(train::TrainArgs),
+    /// Find hidden cameras in a scan.
+    Detect(detect::DetectArgs),
+    /// Run the evaluation suite and write its table.
+    Eval(eval::EvalArgs),
     /// Render a frame's pose from a trained field.
     Render(train::RenderArgs),
     /// Write the iso-surface of a trained field's density as binary glTF.
@@ -60,6 +68,8 @@ fn main() -> anyhow::Result<()> {
         Command::Simulate(args) => simulate::run(args),
         Command::Inspect(args) => inspect::run(args),
         Command::Train(args) => train::run_train(args),
+        Command::Detect(args) => detect::run(args),
+        Command::Eval(args) => eval::run(args),
         Command::Render(args) => train::run_render(args),
         Command::Mesh(args) => mesh::run(args),
         Command::Migrate(args) => migrate::run(args),

@@ -81,34 +81,90 @@ fn truth_beside(bundle: &Path) -> PathBuf {
     nirf_tof::simulate::default_truth_path(bundle)
 }
 
-/// Runs `nirf train`.
-pub fn run_train(args: TrainArgs) -> anyhow::Result<()> {
+/// How a field is fitted to a bundle (what `nirf train` and `nirf detect` share).
+#[derive(Debug, Clone)]
+pub struct FitSettings {
+    /// Compute device name.
+    pub device: String,
+    /// Optimiser steps.
+    pub iters: usize,
+    /// Rays per step.
+    pub batch_rays: usize,
+    /// Adam learning rate.
+    pub lr: f64,
+    /// Halving period of the learning rate.
+    pub halve_every: usize,
+    /// Samples per ray.
+    pub samples: usize,
+    /// Grid cells at most.
+    pub max_cells: usize,
+    /// Seed.
+    pub seed: u64,
+    /// Whether to show a progress bar.
+    pub progress: bool,
+}
+
+impl FitSettings {
+    /// `nirf train`'s defaults with `iters` steps.
+    pub fn with_iters(iters: usize) -> Self {
+        Self {
+            device: "flex".into(),
+            iters,
+            batch_rays: 2048,
+            lr: 0.02,
+            halve_every: 5000,
+            samples: 64,
+            max_cells: 250_000,
+            seed: 0,
+            progress: true,
+        }
+    }
+}
+
+/// A field fitted to a bundle, with what a checkpoint records.
+pub struct Fitted {
+    /// The trained field, on the inference device.
+    pub field: nirf_field::NirfField,
+    /// The checkpoint's description.
+    pub meta: CheckpointMeta,
+    /// The prepared scan.
+    pub data: ScanData,
+    /// The field's layout.
+    pub layout: FieldLayout,
+    /// The last step's loss.
+    pub final_loss: f32,
+    /// Seconds spent training.
+    pub seconds: f64,
+    /// Rays trained on.
+    pub training_rays: usize,
+}
+
+/// Fits a field to `bundle` with a progress bar.
+pub fn fit(bundle: &Bundle, settings: &FitSettings) -> anyhow::Result<Fitted> {
     let start = Instant::now();
-    let device = training_device(&args.device)?;
-    let bundle = Bundle::open(&args.bundle)
-        .with_context(|| format!("opening bundle {}", args.bundle.display()))?;
-    let data = ScanData::from_bundle(&bundle, &SlabConfig::default())
+    let device = training_device(&settings.device)?;
+    let data = ScanData::from_bundle(bundle, &SlabConfig::default())
         .with_context(|| format!("preparing {}", bundle.location()))?;
     let layout = FieldLayout::for_slab(
         &data.slab,
         data.frames.len(),
         data.sensor.modulation_hz,
         &LayoutConfig {
-            max_cells: args.max_cells,
-            samples: args.samples,
+            max_cells: settings.max_cells,
+            samples: settings.samples,
             ..LayoutConfig::default()
         },
     );
     let set = data.training_set();
-    if args.iters == 0 {
+    if settings.iters == 0 {
         bail!("--iters 0: expected at least one step");
     }
     let config = TrainConfig {
-        iterations: args.iters,
-        batch_rays: args.batch_rays,
-        learning_rate: args.lr,
-        halve_every: args.halve_every,
-        seed: args.seed,
+        iterations: settings.iters,
+        batch_rays: settings.batch_rays,
+        learning_rate: settings.lr,
+        halve_every: settings.halve_every,
+        seed: settings.seed,
         ..TrainConfig::default()
     };
     tracing::info!(bundle = %bundle.location(), rays = set.rays.len(), grid = ?layout.field.grid, "training");
@@ -119,18 +175,75 @@ pub fn run_train(args: TrainArgs) -> anyhow::Result<()> {
         config,
         device,
     );
-    let bar = crate::progress::bar(args.iters as u64, "train", "steps, loss");
+    let bar = crate::progress::bar(settings.iters as u64, "train", "steps, loss");
+    if !settings.progress {
+        bar.set_draw_target(indicatif::ProgressDrawTarget::hidden());
+    }
     let mut last = f32::NAN;
-    for _ in 0..args.iters {
+    for _ in 0..settings.iters {
         last = trainer.step(&set);
         bar.set_message(format!("{last:.4}"));
         bar.inc(1);
     }
     bar.finish_and_clear();
-    let train_seconds = start.elapsed().as_secs_f64();
+    let seconds = start.elapsed().as_secs_f64();
+    let meta = CheckpointMeta {
+        format: CHECKPOINT_FORMAT.into(),
+        sensor: data.sensor.clone(),
+        layout: layout.clone(),
+        slab: data.slab.clone(),
+        poses: data.poses.clone(),
+        amplitude_ref: data.amplitude_ref,
+        iterations: trainer.iteration(),
+        scan: scan_name(bundle),
+    };
+    Ok(Fitted {
+        field: trainer.inference_field(),
+        meta,
+        data,
+        layout,
+        final_loss: last,
+        seconds,
+        training_rays: set.rays.len(),
+    })
+}
 
+/// The name a checkpoint records for the scan it was trained on.
+pub fn scan_name(bundle: &Bundle) -> String {
+    bundle
+        .manifest()
+        .scan_id
+        .clone()
+        .unwrap_or_else(|| bundle.location())
+}
+
+/// Runs `nirf train`.
+pub fn run_train(args: TrainArgs) -> anyhow::Result<()> {
+    let bundle = Bundle::open(&args.bundle)
+        .with_context(|| format!("opening bundle {}", args.bundle.display()))?;
+    let Fitted {
+        field,
+        meta,
+        data,
+        layout,
+        final_loss: last,
+        seconds: train_seconds,
+        training_rays,
+    } = fit(
+        &bundle,
+        &FitSettings {
+            device: args.device.clone(),
+            iters: args.iters,
+            batch_rays: args.batch_rays,
+            lr: args.lr,
+            halve_every: args.halve_every,
+            samples: args.samples,
+            max_cells: args.max_cells,
+            seed: args.seed,
+            progress: true,
+        },
+    )?;
     let inference = inference_device(&args.device)?;
-    let field = trainer.inference_field();
     let truth_path = args
         .truth
         .clone()
@@ -163,27 +276,13 @@ pub fn run_train(args: TrainArgs) -> anyhow::Result<()> {
             }
             (1000.0 * dt / n, dr / n)
         });
-    let meta = CheckpointMeta {
-        format: CHECKPOINT_FORMAT.into(),
-        sensor: data.sensor.clone(),
-        layout: layout.clone(),
-        slab: data.slab.clone(),
-        poses: data.poses.clone(),
-        amplitude_ref: data.amplitude_ref,
-        iterations: trainer.iteration(),
-        scan: bundle
-            .manifest()
-            .scan_id
-            .clone()
-            .unwrap_or_else(|| bundle.location()),
-    };
     checkpoint::save(&args.out, &field, &meta)
         .with_context(|| format!("writing the checkpoint to {}", args.out.display()))?;
     let report = TrainReport {
         seconds: train_seconds,
-        iterations: trainer.iteration(),
+        iterations: meta.iterations,
         final_loss: last,
-        training_rays: set.rays.len(),
+        training_rays,
         grid: layout.field.grid,
         heldout_frames: quality.frames,
         heldout_pixels: quality.pixels,

@@ -1,0 +1,431 @@
+//! The whole detector: screen, coarse stage on the views, fine stage through the field,
+//! votes over time slots, and the `nirf-detections/1` result.
+
+use burn::prelude::Device;
+use nalgebra::Vector3;
+use nirf_field::NirfField;
+use nirf_field::checkpoint::CheckpointMeta;
+use nirf_field::query::query_rays;
+use nirf_field::render::RayBatch;
+use nirf_field::scan::{heldout_frames, time_code_frame};
+use nirf_tof::truth::{
+    DETECTIONS_FORMAT, DetectedCamera, DetectedScreen, Detections, GridSize, Votes,
+};
+use nirf_tof::{PhaseFrame, Pose, SensorSpec};
+use serde::{Deserialize, Serialize};
+
+use crate::coarse::{CoarseConfig, CoarseResult, SuspiciousCell, View, coarse_stage};
+use crate::error::{DetectError, Result};
+use crate::fine::{PatternConfig, PatternVerdict, test_profile};
+use crate::screen::{Screen, ScreenConfig};
+
+/// Which stages run (the paper's ablation: without S1 every cell and slot goes to the fine
+/// stage; without S2 the suspicious cells are the result).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Stages {
+    /// The coarse stage.
+    pub s1: bool,
+    /// The fine stage.
+    pub s2: bool,
+}
+
+impl Default for Stages {
+    fn default() -> Self {
+        Self { s1: true, s2: true }
+    }
+}
+
+impl Stages {
+    /// Parses `s1,s2`, `s1` or `s2`.
+    pub fn parse(text: &str) -> Result<Self> {
+        let mut stages = Self {
+            s1: false,
+            s2: false,
+        };
+        for part in text.split(',').map(str::trim).filter(|p| !p.is_empty()) {
+            match part {
+                "s1" => stages.s1 = true,
+                "s2" => stages.s2 = true,
+                other => {
+                    return Err(DetectError::Invalid {
+                        field: "stages".into(),
+                        reason: format!("unknown stage \"{other}\", expected s1 and/or s2"),
+                    });
+                }
+            }
+        }
+        if !stages.s1 && !stages.s2 {
+            return Err(DetectError::Invalid {
+                field: "stages".into(),
+                reason: "no stage named, expected s1, s2 or s1,s2".into(),
+            });
+        }
+        Ok(stages)
+    }
+}
+
+/// Settings of the detector.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct DetectConfig {
+    /// Screen finding.
+    pub screen: ScreenConfig,
+    /// The coarse stage.
+    pub coarse: CoarseConfig,
+    /// The fine stage's ray pattern.
+    pub pattern: PatternConfig,
+    /// Which stages run.
+    pub stages: Stages,
+
+    /// The fine stage traces from the slot's pose and from poses moved this far along the
+    /// sensor's x and y axes, metres (the paper's "several poses around each time").
+    pub pose_offset_m: f64,
+}
+
+impl Default for DetectConfig {
+    fn default() -> Self {
+        Self {
+            screen: ScreenConfig::default(),
+            coarse: CoarseConfig::default(),
+            pattern: PatternConfig::default(),
+            stages: Stages::default(),
+            pose_offset_m: 0.005,
+        }
+    }
+}
+
+/// A trained field and what its checkpoint says about it.
+pub struct TrainedField<'a> {
+    /// The field.
+    pub field: &'a NirfField,
+    /// Its checkpoint's description.
+    pub meta: &'a CheckpointMeta,
+    /// The device it is on.
+    pub device: &'a Device,
+}
+
+/// The fine stage's verdict on one cell.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct CellVerdict {
+    /// The suspicious cell.
+    pub cell: SuspiciousCell,
+    /// Slots whose rays showed the pattern.
+    pub agreeing_slots: Vec<usize>,
+    /// Every ray's verdict, slot by slot.
+    pub rays: Vec<(usize, PatternVerdict)>,
+    /// Whether the cell holds a camera.
+    pub camera: bool,
+}
+
+/// Everything the detector found, the result and how it got there.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct DetectionRun {
+    /// The result, `nirf-detections/1`.
+    pub detections: Detections,
+    /// The screen.
+    pub screen: Screen,
+    /// The coarse stage's output.
+    pub coarse: CoarseResult,
+    /// The fine stage's verdicts.
+    pub verdicts: Vec<CellVerdict>,
+}
+
+/// The views of the captured frames, one time slot each.
+pub fn frame_views(frames: &[PhaseFrame], poses: &[Pose]) -> Vec<View> {
+    frames
+        .iter()
+        .zip(poses)
+        .enumerate()
+        .map(|(slot, (f, p))| View {
+            slot,
+            pose: *p,
+            p1: f.p1.clone(),
+            p2: f.p2.clone(),
+            valid: f.valid.clone(),
+        })
+        .collect()
+}
+
+/// Checks that a trained field belongs to this scan: same sensor, same frame count, and
+/// the same scan name when both have one.
+pub fn check_field_matches(
+    meta: &CheckpointMeta,
+    spec: &SensorSpec,
+    frames: usize,
+    scan: &str,
+) -> Result<()> {
+    if meta.sensor != *spec {
+        return Err(DetectError::ModelMismatch(format!(
+            "the field was trained with sensor {} {}x{}, the scan has {} {}x{}",
+            meta.sensor.model,
+            meta.sensor.width,
+            meta.sensor.height,
+            spec.model,
+            spec.width,
+            spec.height
+        )));
+    }
+    if meta.poses.len() != frames {
+        return Err(DetectError::ModelMismatch(format!(
+            "the field was trained on {} frames, the scan has {frames}",
+            meta.poses.len()
+        )));
+    }
+    if meta.scan != scan {
+        return Err(DetectError::ModelMismatch(format!(
+            "the field was trained on scan \"{}\", this is \"{scan}\"",
+            meta.scan
+        )));
+    }
+    Ok(())
+}
+
+/// Poses around `pose`: itself and moved by `offset` along its x and y axes.
+fn poses_around(pose: &Pose, offset: f64) -> Vec<Pose> {
+    let iso = pose.isometry();
+    let mut out = vec![*pose];
+    if offset > 0.0 {
+        for axis in [Vector3::x(), -Vector3::x(), Vector3::y(), -Vector3::y()] {
+            let mut moved = iso;
+            moved.translation.vector += iso.rotation * axis * offset;
+            out.push(Pose::from_isometry(&moved));
+        }
+    }
+    out
+}
+
+/// Traces the rays of every slot of `cell` and votes.
+fn fine_stage(
+    cell: &SuspiciousCell,
+    screen: &Screen,
+    trained: &TrainedField<'_>,
+    config: &DetectConfig,
+) -> CellVerdict {
+    let meta = trained.meta;
+    let frames = meta.poses.len();
+    let heldout = heldout_frames(frames);
+    let slab = &meta.slab;
+    let target = screen.world_of_uv(cell.uv, 0.0);
+    let mut batch = RayBatch::default();
+    let mut owners: Vec<(usize, f64)> = Vec::new();
+    for &slot in &cell.slots {
+        let Some(pose) = meta.poses.get(slot) else {
+            continue;
+        };
+        let code = time_code_frame(slot, &heldout, frames) as i64;
+        for p in poses_around(pose, config.pose_offset_m) {
+            let origin = slab.to_local(&p.position());
+            let dir = (slab.to_local(&target) - origin).normalize();
+            let Some((t0, t1)) = slab.intersect_local(&origin, &dir) else {
+                continue;
+            };
+            if dir.z.abs() < 1e-6 {
+                continue;
+            }
+            let surface_t = -origin.z / dir.z;
+            batch.push(
+                [origin.x as f32, origin.y as f32, origin.z as f32],
+                [dir.x as f32, dir.y as f32, dir.z as f32],
+                t0 as f32,
+                t1 as f32,
+                code,
+            );
+            owners.push((slot, surface_t));
+        }
+    }
+    let profiles = if batch.is_empty() {
+        Vec::new()
+    } else {
+        query_rays(
+            trained.field,
+            &meta.layout.field,
+            &meta.layout.grid,
+            &meta.layout.sampling,
+            &batch,
+            trained.device,
+        )
+    };
+    let rays: Vec<(usize, PatternVerdict)> = profiles
+        .iter()
+        .zip(&owners)
+        .map(|(profile, &(slot, surface_t))| {
+            (slot, test_profile(profile, surface_t, &config.pattern))
+        })
+        .collect();
+    let agreeing_slots: Vec<usize> = cell
+        .slots
+        .iter()
+        .copied()
+        .filter(|&slot| {
+            let of_slot: Vec<&PatternVerdict> =
+                rays.iter().filter(|r| r.0 == slot).map(|r| &r.1).collect();
+            let yes = of_slot.iter().filter(|v| v.camera).count();
+            !of_slot.is_empty() && 2 * yes > of_slot.len()
+        })
+        .collect();
+    let camera = 2 * agreeing_slots.len() > cell.slots.len();
+    CellVerdict {
+        cell: cell.clone(),
+        agreeing_slots,
+        rays,
+        camera,
+    }
+}
+
+/// Every cell of the grid with every slot: what the fine stage gets without the coarse one.
+fn all_cells(screen: &Screen, slots: usize) -> Vec<SuspiciousCell> {
+    let mut out = Vec::new();
+    for r in 0..screen.grid.rows {
+        for c in 0..screen.grid.cols {
+            out.push(SuspiciousCell {
+                cell: [r, c],
+                uv: screen.grid.cell_centre([r, c]),
+                slots: (0..slots).collect(),
+                peak_score: 0.0,
+            });
+        }
+    }
+    out
+}
+
+/// Runs the detector on a scan's frames and poses, with a trained field for the fine stage.
+pub fn detect(
+    spec: &SensorSpec,
+    frames: &[PhaseFrame],
+    poses: &[Pose],
+    field: Option<&TrainedField<'_>>,
+    config: &DetectConfig,
+) -> Result<DetectionRun> {
+    if frames.len() != poses.len() {
+        return Err(DetectError::Invalid {
+            field: "poses".into(),
+            reason: format!("{} frames but {} poses", frames.len(), poses.len()),
+        });
+    }
+    if config.stages.s2 && field.is_none() {
+        return Err(DetectError::Invalid {
+            field: "stages".into(),
+            reason: "the fine stage (s2) needs a trained field".into(),
+        });
+    }
+    let screen = match field {
+        Some(t) => Screen::from_slab(t.meta.slab.clone(), spec, poses, &config.screen)?,
+        None => Screen::find(spec, frames, poses, &config.screen)?,
+    };
+    let coarse = if config.stages.s1 {
+        let views = frame_views(frames, poses);
+        coarse_stage(&views, spec, &screen, &config.coarse)
+    } else {
+        CoarseResult {
+            suspicious: all_cells(&screen, frames.len()),
+            ..CoarseResult::default()
+        }
+    };
+    tracing::debug!(
+        reflections = coarse.reflections.len(),
+        suspicious = coarse.suspicious.len(),
+        "coarse stage"
+    );
+    let mut verdicts = Vec::new();
+    let mut cameras = Vec::new();
+    match (config.stages.s2, field) {
+        (true, Some(trained)) => {
+            for cell in &coarse.suspicious {
+                let v = fine_stage(cell, &screen, trained, config);
+                if v.camera {
+                    cameras.push(camera_of(&v, &screen));
+                }
+                verdicts.push(v);
+            }
+        }
+        _ => {
+            let total = frames.len().max(1) as f64;
+            for cell in &coarse.suspicious {
+                let p = screen.world_of_uv(cell.uv, 0.0);
+                cameras.push(DetectedCamera {
+                    position_m: [p.x, p.y, p.z],
+                    screen_uv: Some(cell.uv),
+                    cell: cell.cell,
+                    confidence: (cell.slots.len() as f64 / total).min(1.0),
+                    votes: Votes {
+                        time_slots: cell.slots.len() as u32,
+                        agreeing: cell.slots.len() as u32,
+                    },
+                });
+            }
+        }
+    }
+    let cameras = merge_neighbours(cameras, &screen);
+    Ok(DetectionRun {
+        detections: Detections {
+            format: DETECTIONS_FORMAT.into(),
+            screen: DetectedScreen {
+                corners_m: screen.corners_world(),
+                grid: GridSize {
+                    rows: screen.grid.rows,
+                    cols: screen.grid.cols,
+                },
+            },
+            cameras,
+        },
+        screen,
+        coarse,
+        verdicts,
+    })
+}
+
+/// The detected camera of a confirmed cell: where its agreeing rays put the deep peak.
+fn camera_of(v: &CellVerdict, screen: &Screen) -> DetectedCamera {
+    let deep: Vec<f64> = v
+        .rays
+        .iter()
+        .filter(|r| r.1.camera && v.agreeing_slots.contains(&r.0))
+        .map(|r| r.1.deep_t - r.1.surface_t)
+        .collect();
+    // Depth behind the surface along the rays, roughly the depth behind the plane.
+    let depth = if deep.is_empty() {
+        0.0
+    } else {
+        deep.iter().sum::<f64>() / deep.len() as f64
+    };
+    let p = screen.world_of_uv(v.cell.uv, depth.max(0.0));
+    let slots = v.cell.slots.len() as u32;
+    let agreeing = v.agreeing_slots.len() as u32;
+    DetectedCamera {
+        position_m: [p.x, p.y, p.z],
+        screen_uv: Some(v.cell.uv),
+        cell: v.cell.cell,
+        confidence: f64::from(agreeing) / f64::from(slots.max(1)),
+        votes: Votes {
+            time_slots: slots,
+            agreeing,
+        },
+    }
+}
+
+/// One detection per camera: detections closer than a cell merge into the one with the
+/// most agreeing votes.
+fn merge_neighbours(mut cameras: Vec<DetectedCamera>, screen: &Screen) -> Vec<DetectedCamera> {
+    cameras.sort_by(|a, b| {
+        b.votes
+            .agreeing
+            .cmp(&a.votes.agreeing)
+            .then(b.confidence.total_cmp(&a.confidence))
+    });
+    let (cw, ch) = (
+        1.0 / f64::from(screen.grid.cols),
+        1.0 / f64::from(screen.grid.rows),
+    );
+    let mut kept: Vec<DetectedCamera> = Vec::new();
+    for c in cameras {
+        let uv = c.screen_uv.unwrap_or_default();
+        let near = kept.iter().any(|k| {
+            let kuv = k.screen_uv.unwrap_or_default();
+            (kuv[0] - uv[0]).abs() <= cw && (kuv[1] - uv[1]).abs() <= ch
+        });
+        if !near {
+            kept.push(c);
+        }
+    }
+    kept
+}

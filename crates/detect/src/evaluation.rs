@@ -1,0 +1,441 @@
+//! The evaluation suite of `evaluation.md`: its groups and conditions as scene settings, and
+//! the per-row summary (detection and false-positive rates with counts and Wilson intervals)
+//! printed as one Markdown table.
+
+use nirf_tof::scene::{
+    CameraPlacement, Content, PanelPreset, Protector, SceneConfig, WallMaterial,
+};
+use serde::{Deserialize, Serialize};
+
+use crate::detector::Stages;
+use crate::error::{DetectError, Result};
+use crate::score::{Rate, ScanScore};
+
+/// A group of rows (one of the paper's figures).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Group {
+    /// The five phone panels (Fig. 10).
+    Panels,
+    /// Full, without S1, without S2, on AXON40 (Fig. 11).
+    Ablation,
+    /// Wall materials (Fig. 12).
+    Walls,
+    /// Ambient light (Fig. 13).
+    Ambient,
+    /// Screen protectors (Fig. 16).
+    Protectors,
+    /// Screen content (Fig. 18).
+    Content,
+    /// Every panel with no camera (false alarms only).
+    NoCamera,
+    /// The 65-inch TV with the 18 field-study cameras (Figs. 21, 22).
+    FieldStudy,
+}
+
+impl Group {
+    /// Every group, in the order of `evaluation.md`.
+    pub const ALL: [Group; 8] = [
+        Group::Panels,
+        Group::Ablation,
+        Group::Walls,
+        Group::Ambient,
+        Group::Protectors,
+        Group::Content,
+        Group::NoCamera,
+        Group::FieldStudy,
+    ];
+
+    /// The group's name on the command line.
+    pub fn name(self) -> &'static str {
+        match self {
+            Group::Panels => "panels",
+            Group::Ablation => "ablation",
+            Group::Walls => "walls",
+            Group::Ambient => "ambient",
+            Group::Protectors => "protectors",
+            Group::Content => "content",
+            Group::NoCamera => "no-camera",
+            Group::FieldStudy => "field-study",
+        }
+    }
+
+    /// Parses a group's name.
+    pub fn from_name(name: &str) -> Result<Self> {
+        Self::ALL
+            .into_iter()
+            .find(|g| g.name() == name)
+            .ok_or_else(|| DetectError::Invalid {
+                field: "group".into(),
+                reason: format!(
+                    "unknown group \"{name}\", expected one of {}",
+                    Self::ALL.map(Group::name).join(", ")
+                ),
+            })
+    }
+}
+
+/// One row of the suite: a scene setting scored over several seeds.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Condition {
+    /// Its group.
+    pub group: Group,
+    /// Its name in the table (`axon40`, `wall cement`, ...).
+    pub name: String,
+    /// The scene.
+    pub scene: SceneConfig,
+    /// The stages NIRF runs (only the ablation drops one).
+    pub stages: Stages,
+}
+
+fn condition(group: Group, name: impl Into<String>, scene: SceneConfig) -> Condition {
+    Condition {
+        group,
+        name: name.into(),
+        scene,
+        stages: Stages::default(),
+    }
+}
+
+/// The rows of `group`.
+pub fn conditions(group: Group) -> Vec<Condition> {
+    let base = SceneConfig::default();
+    let with = |f: &dyn Fn(&mut SceneConfig)| {
+        let mut s = base.clone();
+        f(&mut s);
+        s
+    };
+    match group {
+        Group::Panels => PanelPreset::PHONES
+            .into_iter()
+            .map(|p| condition(group, p.name(), with(&|s| s.preset = p)))
+            .collect(),
+        Group::Ablation => {
+            let mut rows = Vec::new();
+            for (name, stages) in [
+                ("full", Stages { s1: true, s2: true }),
+                (
+                    "without S1",
+                    Stages {
+                        s1: false,
+                        s2: true,
+                    },
+                ),
+                (
+                    "without S2",
+                    Stages {
+                        s1: true,
+                        s2: false,
+                    },
+                ),
+            ] {
+                let mut c = condition(group, name, with(&|s| s.preset = PanelPreset::Axon40));
+                c.stages = stages;
+                rows.push(c);
+            }
+            rows
+        }
+        Group::Walls => WallMaterial::ALL
+            .into_iter()
+            .map(|w| condition(group, format!("wall {}", w.name()), with(&|s| s.wall = w)))
+            .collect(),
+        Group::Ambient => [5.0, 150.0, 550.0, 2800.0]
+            .into_iter()
+            .map(|lux| condition(group, format!("{lux} lux"), with(&|s| s.ambient_lux = lux)))
+            .collect(),
+        Group::Protectors => [
+            "normal-plastic",
+            "normal-glass",
+            "anti-blue-plastic",
+            "anti-blue-glass",
+            "privacy-plastic",
+            "privacy-glass",
+        ]
+        .into_iter()
+        .map(|name| {
+            let protector = Protector::parse(name).ok().flatten();
+            condition(group, name, with(&|s| s.protector = protector))
+        })
+        .collect(),
+        Group::Content => Content::ALL
+            .into_iter()
+            .map(|c| {
+                condition(
+                    group,
+                    format!("content {}", c.name()),
+                    with(&|s| s.content = c),
+                )
+            })
+            .collect(),
+        Group::NoCamera => PanelPreset::ALL
+            .into_iter()
+            .map(|p| {
+                condition(
+                    group,
+                    format!("{} no camera", p.name()),
+                    with(&|s| {
+                        s.preset = p;
+                        s.cameras = 0;
+                    }),
+                )
+            })
+            .collect(),
+        Group::FieldStudy => (1..=18)
+            .map(|id| {
+                condition(
+                    group,
+                    format!("tv65 camera {id}"),
+                    with(&|s| {
+                        s.preset = PanelPreset::Tv65;
+                        s.placements = CameraPlacement::field_study(id).into_iter().collect();
+                    }),
+                )
+            })
+            .collect(),
+    }
+}
+
+/// The detector a row is scored for.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Method {
+    /// NIRF (coarse and fine stages).
+    Nirf,
+    /// LAPD's combined filter.
+    CombinedFilter,
+}
+
+impl Method {
+    /// The method's name in tables and on the command line.
+    pub fn name(self) -> &'static str {
+        match self {
+            Method::Nirf => "nirf",
+            Method::CombinedFilter => "combined-filter",
+        }
+    }
+}
+
+/// One scored scan.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ScanOutcome {
+    /// Its group.
+    pub group: Group,
+    /// Its row.
+    pub condition: String,
+    /// Its seed.
+    pub seed: u64,
+    /// The detector.
+    pub method: Method,
+    /// The score.
+    pub score: ScanScore,
+    /// Wall time of detection (with training for NIRF), seconds.
+    pub seconds: f64,
+    /// Why detection failed, if it did (the scan then counts as raising nothing).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub error: Option<String>,
+}
+
+/// One row and method of the table.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RowSummary {
+    /// Its group.
+    pub group: Group,
+    /// Its row.
+    pub condition: String,
+    /// The detector.
+    pub method: Method,
+    /// Scans scored.
+    pub scans: u32,
+    /// Matched cameras over all cameras.
+    pub detection: Rate,
+    /// Unmatched detections over all detections.
+    pub false_positive: Rate,
+    /// Unmatched detections per scan.
+    pub false_positives_per_scan: f64,
+    /// Scans that raised any alarm that matched no camera, over all scans.
+    pub false_alarm_scans: Rate,
+    /// Scans on which detection failed.
+    pub errors: u32,
+}
+
+/// Sums the outcomes per row and method, in the order rows first appear.
+pub fn summarise(outcomes: &[ScanOutcome]) -> Vec<RowSummary> {
+    let mut keys: Vec<(Group, String, Method)> = Vec::new();
+    for o in outcomes {
+        let k = (o.group, o.condition.clone(), o.method);
+        if !keys.contains(&k) {
+            keys.push(k);
+        }
+    }
+    keys.into_iter()
+        .map(|(group, condition, method)| {
+            let rows: Vec<&ScanOutcome> = outcomes
+                .iter()
+                .filter(|o| o.group == group && o.condition == condition && o.method == method)
+                .collect();
+            let sum = |f: fn(&ScanScore) -> u32| rows.iter().map(|o| f(&o.score)).sum::<u32>();
+            let scans = rows.len() as u32;
+            let fps = sum(|s| s.false_positives);
+            RowSummary {
+                group,
+                condition,
+                method,
+                scans,
+                detection: Rate::new(sum(|s| s.matched), sum(|s| s.cameras)),
+                false_positive: Rate::new(fps, sum(|s| s.detections)),
+                false_positives_per_scan: f64::from(fps) / f64::from(scans.max(1)),
+                false_alarm_scans: Rate::new(
+                    rows.iter().filter(|o| o.score.false_positives > 0).count() as u32,
+                    scans,
+                ),
+                errors: rows.iter().filter(|o| o.error.is_some()).count() as u32,
+            }
+        })
+        .collect()
+}
+
+fn cell(rate: &Rate) -> String {
+    if rate.total == 0 {
+        return "-".into();
+    }
+    format!(
+        "{:.1}% ({}/{}, {:.0}-{:.0}%)",
+        100.0 * rate.rate,
+        rate.hits,
+        rate.total,
+        100.0 * rate.low,
+        100.0 * rate.high
+    )
+}
+
+/// The Markdown table: one line per row, detection and false-positive rates per method.
+pub fn table_markdown(rows: &[RowSummary]) -> String {
+    let mut methods: Vec<Method> = rows.iter().map(|r| r.method).collect();
+    methods.sort();
+    methods.dedup();
+    let mut out = String::from("| group | condition | scans |");
+    for m in &methods {
+        out.push_str(&format!(
+            " {0} detection | {0} false positives | {0} FP/scan | {0} scans with a false alarm | {0} failed |",
+            m.name()
+        ));
+    }
+    out.push_str("\n| --- | --- | --- |");
+    for _ in &methods {
+        out.push_str(" --- | --- | --- | --- | --- |");
+    }
+    out.push('\n');
+    let mut seen: Vec<(Group, String)> = Vec::new();
+    for r in rows {
+        let key = (r.group, r.condition.clone());
+        if seen.contains(&key) {
+            continue;
+        }
+        seen.push(key);
+        let scans = rows
+            .iter()
+            .filter(|x| x.group == r.group && x.condition == r.condition)
+            .map(|x| x.scans)
+            .max()
+            .unwrap_or(0);
+        out.push_str(&format!(
+            "| {} | {} | {} |",
+            r.group.name(),
+            r.condition,
+            scans
+        ));
+        for m in &methods {
+            match rows
+                .iter()
+                .find(|x| x.group == r.group && x.condition == r.condition && x.method == *m)
+            {
+                Some(x) => out.push_str(&format!(
+                    " {} | {} | {:.2} | {} | {} |",
+                    cell(&x.detection),
+                    cell(&x.false_positive),
+                    x.false_positives_per_scan,
+                    cell(&x.false_alarm_scans),
+                    x.errors
+                )),
+                None => out.push_str(" - | - | - | - | - |"),
+            }
+        }
+        out.push('\n');
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_suite_has_the_rows_of_the_evaluation_page() {
+        let count = |g| conditions(g).len();
+        assert_eq!(count(Group::Panels), 5);
+        assert_eq!(count(Group::Ablation), 3);
+        assert_eq!(count(Group::Walls), 5);
+        assert_eq!(count(Group::Ambient), 4);
+        assert_eq!(count(Group::Protectors), 6);
+        assert_eq!(count(Group::NoCamera), 6);
+        assert_eq!(count(Group::FieldStudy), 18);
+        assert!(
+            conditions(Group::NoCamera)
+                .iter()
+                .all(|c| c.scene.cameras == 0)
+        );
+        let ablation = conditions(Group::Ablation);
+        assert_eq!(
+            ablation[1].stages,
+            Stages {
+                s1: false,
+                s2: true
+            }
+        );
+        assert!(
+            conditions(Group::Protectors)
+                .iter()
+                .all(|c| c.scene.protector.is_some())
+        );
+        let e = Group::from_name("wall").expect_err("unknown");
+        assert!(e.to_string().contains("\"wall\"") && e.to_string().contains("walls"));
+    }
+
+    #[test]
+    fn rows_sum_their_scans_and_the_table_shows_counts() {
+        let outcome = |seed, matched, detections, method| ScanOutcome {
+            group: Group::Panels,
+            condition: "axon40".into(),
+            seed,
+            method,
+            score: ScanScore {
+                cameras: 1,
+                matched,
+                detections,
+                false_positives: detections - matched,
+            },
+            seconds: 1.0,
+            error: None,
+        };
+        let outcomes = vec![
+            outcome(0, 1, 1, Method::Nirf),
+            outcome(1, 1, 2, Method::Nirf),
+            outcome(2, 0, 0, Method::Nirf),
+            outcome(0, 0, 3, Method::CombinedFilter),
+        ];
+        let rows = summarise(&outcomes);
+        assert_eq!(rows.len(), 2);
+        let nirf = &rows[0];
+        assert_eq!((nirf.detection.hits, nirf.detection.total), (2, 3));
+        assert_eq!(
+            (nirf.false_positive.hits, nirf.false_positive.total),
+            (1, 3)
+        );
+        assert!((nirf.false_positives_per_scan - 1.0 / 3.0).abs() < 1e-12);
+        assert_eq!(nirf.false_alarm_scans.hits, 1);
+        let table = table_markdown(&rows);
+        assert!(table.contains("| panels | axon40 | 3 |"), "{table}");
+        assert!(table.contains("66.7% (2/3"), "{table}");
+        assert!(table.contains("100.0% (3/3"), "{table}");
+    }
+}

@@ -1,0 +1,277 @@
+//! The detector's stages on hand-made screens and views: the per-view homography against
+//! exact ray casting, the coarse stage finding a blob that stays put on the screen among
+//! ones that move, and the combined filter's per-frame filters.
+
+use nalgebra::Vector3;
+use nirf_detect::baseline::{BaselineConfig, frame_candidates};
+use nirf_detect::coarse::{CoarseConfig, View, coarse_stage};
+use nirf_detect::detector::Stages;
+use nirf_detect::grid::ReflectionGrid;
+use nirf_detect::screen::Screen;
+use nirf_field::ScreenSlab;
+use nirf_tof::phasor::{PhaseOutputs, phase_from_distance};
+use nirf_tof::{PhaseFrame, Pose, SensorSpec};
+
+/// A 150 x 70 mm screen in the plane z = 0 of the world, facing -z, with a 10 x 5 grid.
+fn phone_screen() -> Screen {
+    Screen {
+        slab: ScreenSlab {
+            local_to_world: Pose::at([0.0, 0.0, 0.0]),
+            min: [-0.085, -0.045, -0.01],
+            max: [0.085, 0.045, 0.04],
+            plane_scatter_m: 0.0,
+            screen_pixels: 0,
+        },
+        rect: [-0.075, -0.035, 0.075, 0.035],
+        grid: ReflectionGrid { rows: 5, cols: 10 },
+        median_distance_m: 0.6,
+    }
+}
+
+fn pose_at(x: f64, y: f64) -> Pose {
+    Pose::look_at(
+        Vector3::new(x, y, -0.6),
+        Vector3::zeros(),
+        Vector3::y(),
+        0.0,
+    )
+}
+
+/// Where the ray through pixel (u, v) of `pose` meets the plane z = 0, as screen uv.
+fn cast(screen: &Screen, spec: &SensorSpec, pose: &Pose, u: f64, v: f64) -> [f64; 2] {
+    let rc = spec.intrinsics.ray_camera(u, v);
+    let iso = pose.isometry();
+    let d = iso.rotation * Vector3::new(rc[0], rc[1], rc[2]);
+    let o = iso.translation.vector;
+    let p = o + d * (-o.z / d.z);
+    screen.uv_of_local(&p)
+}
+
+#[test]
+fn each_views_homography_agrees_with_casting_its_pixel_rays_onto_the_plane() {
+    let spec = SensorSpec::nimbus_3d();
+    let screen = phone_screen();
+    for pose in [pose_at(0.0, 0.0), pose_at(0.25, -0.05), pose_at(-0.3, 0.1)] {
+        let h = screen.image_to_screen(&spec, &pose).expect("in view");
+        for (u, v) in [(175.0, 143.0), (150.0, 130.0), (200.0, 160.0)] {
+            let by_h = h.apply([u, v]).expect("finite");
+            let by_ray = cast(&screen, &spec, &pose, u, v);
+            assert!(
+                (by_h[0] - by_ray[0]).abs() < 1e-6 && (by_h[1] - by_ray[1]).abs() < 1e-6,
+                "{by_h:?} vs {by_ray:?}"
+            );
+        }
+        // The screen's centre projects to where the homography sends uv (0.5, 0.5).
+        let c = screen
+            .project_uv(&spec, &pose, [0.5, 0.5], 0.0)
+            .expect("in view");
+        let back = h.apply(c).expect("finite");
+        assert!((back[0] - 0.5).abs() < 1e-9 && (back[1] - 0.5).abs() < 1e-9);
+    }
+    // Corners are top-left, top-right, bottom-right, bottom-left.
+    let corners = screen.corners_world();
+    assert_eq!(corners[0], [-0.075, -0.035, 0.0]);
+    assert_eq!(corners[2], [0.075, 0.035, 0.0]);
+}
+
+/// A view of the plain panel (phase of 0.6 m, amplitude 100 with a deterministic ripple
+/// of about 1 count), with bright spots added at screen points.
+fn view(slot: usize, pose: Pose, spec: &SensorSpec, screen: &Screen, spots: &[[f64; 2]]) -> View {
+    let (w, h) = (spec.width as usize, spec.height as usize);
+    let phi = phase_from_distance(0.6, spec.modulation_hz);
+    let mut p1 = vec![0.0f32; w * h];
+    let mut p2 = vec![0.0f32; w * h];
+    for i in 0..w * h {
+        let ripple = 1.0 * ((i as f64 * 12.9898 + slot as f64 * 78.233).sin() * 43758.5453).fract();
+        let a = 100.0 + ripple;
+        p1[i] = (a * phi.cos()) as f32;
+        p2[i] = (a * phi.sin()) as f32;
+    }
+    for uv in spots {
+        let px = screen.project_uv(spec, &pose, *uv, 0.0).expect("in view");
+        let (u, v) = (px[0].round() as usize, px[1].round() as usize);
+        // A 2 x 2 blob four times the panel's return, slightly deeper.
+        let phi_c = phase_from_distance(0.603, spec.modulation_hz);
+        for (du, dv) in [(0, 0), (1, 0), (0, 1), (1, 1)] {
+            let i = (v + dv) * w + u + du;
+            p1[i] += (300.0 * phi_c.cos()) as f32;
+            p2[i] += (300.0 * phi_c.sin()) as f32;
+        }
+    }
+    View {
+        slot,
+        pose,
+        p1,
+        p2,
+        valid: vec![true; w * h],
+    }
+}
+
+#[test]
+fn the_coarse_stage_marks_the_cell_of_a_blob_that_stays_put_and_not_ones_that_move() {
+    let spec = SensorSpec::nimbus_3d();
+    let screen = phone_screen();
+    let camera_uv = [0.43, 0.52];
+    let views: Vec<View> = (0..12)
+        .map(|k| {
+            let x = -0.2 + 0.04 * k as f64;
+            let pose = pose_at(x, 0.02);
+            // The camera shows in slots 3..9 (its visible region); a glint moves with the
+            // sensor in every slot.
+            let glint = [0.2 + 0.05 * k as f64, 0.3];
+            let mut spots = vec![glint];
+            if (3..9).contains(&k) {
+                spots.push(camera_uv);
+            }
+            view(k, pose, &spec, &screen, &spots)
+        })
+        .collect();
+    let result = coarse_stage(&views, &spec, &screen, &CoarseConfig::default());
+    assert_eq!(result.skipped_views, 0);
+    assert_eq!(result.suspicious.len(), 1, "{:?}", result.suspicious);
+    let cell = &result.suspicious[0];
+    assert_eq!(
+        cell.cell,
+        screen.grid.cell_of(camera_uv).expect("on screen")
+    );
+    assert_eq!(cell.slots, vec![3, 4, 5, 6, 7, 8]);
+    // The centroid of the 2 x 2 blob lies half a pixel (about 1 mm) from its anchor pixel.
+    assert!(
+        (cell.uv[0] - camera_uv[0]).abs() < 0.015 && (cell.uv[1] - camera_uv[1]).abs() < 0.03,
+        "{:?}",
+        cell.uv
+    );
+    // The glint was counted in single slots only.
+    assert!(
+        result
+            .reflections
+            .iter()
+            .filter(|r| r.cell != cell.cell)
+            .count()
+            >= 6
+    );
+}
+
+#[test]
+fn a_screen_blob_too_big_for_a_cell_is_never_a_reflection() {
+    let spec = SensorSpec::nimbus_3d();
+    let screen = phone_screen();
+    let pose = pose_at(0.0, 0.0);
+    let mut v = view(0, pose, &spec, &screen, &[]);
+    // A 6 x 6 pixel bright patch (the specular pattern's size, not a lens's).
+    let c = screen
+        .project_uv(&spec, &pose, [0.3, 0.5], 0.0)
+        .expect("in view");
+    let (u0, v0) = (c[0] as usize, c[1] as usize);
+    for dv in 0..6 {
+        for du in 0..6 {
+            let i = (v0 + dv) * spec.width as usize + u0 + du;
+            v.p1[i] += 400.0;
+        }
+    }
+    let result = coarse_stage(&[v], &spec, &screen, &CoarseConfig::default());
+    assert!(result.reflections.is_empty(), "{:?}", result.reflections);
+}
+
+/// A frame of 40 x 30 pixels at 0.5 m with amplitude 100, with patches added.
+fn small_frame(
+    spec: &SensorSpec,
+    patches: &[(usize, usize, usize, usize, f32, f64)],
+) -> PhaseFrame {
+    let (w, h) = (spec.width as usize, spec.height as usize);
+    let mut f = PhaseFrame::zeros(spec.width, spec.height);
+    let set = |f: &mut PhaseFrame, i: usize, a: f32, d: f64| {
+        let phi = phase_from_distance(d, spec.modulation_hz);
+        f.p1[i] = a * phi.cos() as f32;
+        f.p2[i] = a * phi.sin() as f32;
+        f.amplitude[i] = a;
+    };
+    for i in 0..w * h {
+        set(&mut f, i, 100.0, 0.5);
+    }
+    for &(u0, v0, pw, ph, a, d) in patches {
+        for v in v0..v0 + ph {
+            for u in u0..u0 + pw {
+                set(&mut f, v * w + u, a, d);
+            }
+        }
+    }
+    f
+}
+
+fn small_spec() -> SensorSpec {
+    let mut spec = SensorSpec::nimbus_3d();
+    spec.width = 40;
+    spec.height = 30;
+    spec.intrinsics.cx = 20.0;
+    spec.intrinsics.cy = 15.0;
+    spec
+}
+
+#[test]
+fn the_combined_filter_keeps_small_square_blobs_at_the_local_depth_only() {
+    let spec = small_spec();
+    let config = BaselineConfig::default();
+    let pose = Pose::at([0.0, 0.0, 0.0]);
+    let check = |patch: (usize, usize, usize, usize, f32, f64)| {
+        let f = small_frame(&spec, &[patch]);
+        frame_candidates(&f, 0, &spec, &pose, &config)
+    };
+    // A 2 x 2 lens return at the surface's depth: kept, where it is.
+    let (kept, counts) = check((10, 10, 2, 2, 4000.0, 0.5));
+    assert_eq!(kept.len(), 1, "{counts:?}");
+    assert!((kept[0].pixel[0] - 10.5).abs() < 1e-9 && (kept[0].pixel[1] - 10.5).abs() < 1e-9);
+    assert!((kept[0].distance_m - 0.5).abs() < 1e-3);
+    // A 3 x 3 blob has 9 pixels: not below 9, dropped.
+    assert!(check((10, 10, 3, 3, 4000.0, 0.5)).0.is_empty());
+    // A 1 x 4 streak: |width - height| = 3, dropped.
+    let (streak, c) = check((10, 10, 1, 4, 4000.0, 0.5));
+    assert!(streak.is_empty() && c.blobs == 1 && c.shape == 0, "{c:?}");
+    // A bright spot 5 cm behind the surface around it (a light seen through a gap).
+    let (deep, c) = check((10, 10, 2, 2, 4000.0, 0.55));
+    assert!(
+        deep.is_empty() && c.range == 1 && c.local_depth == 0,
+        "{c:?}"
+    );
+    // Out of range: everything at 2 m.
+    let far = {
+        let mut f = small_frame(&spec, &[(10, 10, 2, 2, 4000.0, 2.0)]);
+        let phi = phase_from_distance(2.0, spec.modulation_hz);
+        for i in 0..f.p1.len() {
+            if f.amplitude[i] < 200.0 {
+                f.p1[i] = 100.0 * phi.cos() as f32;
+                f.p2[i] = 100.0 * phi.sin() as f32;
+            }
+        }
+        frame_candidates(&f, 0, &spec, &pose, &config)
+    };
+    assert!(
+        far.0.is_empty() && far.1.shape == 1 && far.1.range == 0,
+        "{:?}",
+        far.1
+    );
+    // The distance the filter uses is the phase's.
+    let po = PhaseOutputs {
+        p1: 100.0 * phase_from_distance(0.5, spec.modulation_hz).cos(),
+        p2: 100.0 * phase_from_distance(0.5, spec.modulation_hz).sin(),
+    };
+    assert!((po.distance_m(spec.modulation_hz) - 0.5).abs() < 1e-9);
+}
+
+#[test]
+fn stages_parse_and_unknown_ones_are_named() {
+    assert_eq!(
+        Stages::parse("s1,s2").expect("both"),
+        Stages { s1: true, s2: true }
+    );
+    assert_eq!(
+        Stages::parse("s2").expect("fine"),
+        Stages {
+            s1: false,
+            s2: true
+        }
+    );
+    let e = Stages::parse("s1,s3").expect_err("s3");
+    assert!(e.to_string().contains("\"s3\""), "{e}");
+    assert!(Stages::parse("").is_err());
+}

@@ -1,0 +1,209 @@
+//! `nirf detect`: find hidden cameras in a scan, with NIRF's two stages or LAPD's combined
+//! filter.
+
+use std::path::PathBuf;
+use std::time::Instant;
+
+use anyhow::{Context, bail};
+use clap::{Args, ValueEnum};
+use nirf_detect::baseline::{BaselineConfig, combined_filter};
+use nirf_detect::detector::check_field_matches;
+use nirf_detect::screen::Screen;
+use nirf_detect::{DetectConfig, Stages, TrainedField, detect};
+use nirf_field::checkpoint;
+use nirf_field::device::inference_device;
+use nirf_tof::truth::{
+    DETECTIONS_FORMAT, DetectedCamera, DetectedScreen, Detections, GridSize, Votes,
+};
+use nirf_tof::{Bundle, PhaseFrame, Pose};
+
+use crate::train::{FitSettings, fit, scan_name};
+
+/// Which detector runs.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum Method {
+    /// NIRF: the coarse stage on the views, the fine stage through the field.
+    Nirf,
+    /// LAPD's combined filter on the captured frames (the baseline).
+    CombinedFilter,
+}
+
+/// Arguments of `nirf detect`.
+#[derive(Debug, Args)]
+pub struct DetectArgs {
+    /// The bundle: a directory or a .tar.
+    bundle: PathBuf,
+    /// A field trained on this bundle (`nirf train --out`); without it one is trained first.
+    #[arg(long)]
+    model: Option<PathBuf>,
+    /// Which detector.
+    #[arg(long, value_enum, default_value = "nirf")]
+    method: Method,
+    /// Stages of NIRF to run: s1 (coarse), s2 (fine), or s1,s2.
+    #[arg(long, default_value = "s1,s2")]
+    stages: String,
+    /// Optimiser steps when training first.
+    #[arg(long, default_value_t = 2000)]
+    iters: usize,
+    /// Compute device: flex (CPU), cuda, wgpu.
+    #[arg(long, default_value = "flex")]
+    device: String,
+    /// Print the result (`nirf-detections/1`) as JSON on stdout.
+    #[arg(long)]
+    json: bool,
+    /// Also write everything the detector found on the way (screen, coarse reflections,
+    /// suspicious cells, every ray's verdict) as JSON to this file.
+    #[arg(long)]
+    trace: Option<PathBuf>,
+}
+
+/// Reads every frame and pose of a bundle.
+pub fn read_scan(bundle: &Bundle) -> anyhow::Result<(Vec<PhaseFrame>, Vec<Pose>)> {
+    let m = bundle.manifest();
+    if !m.has_poses() {
+        bail!(
+            "{}: the bundle has no poses; detection needs them (estimating poses from the data is not implemented yet)",
+            bundle.location()
+        );
+    }
+    let poses: Vec<Pose> = m.frames.iter().filter_map(|f| f.pose).collect();
+    let frames = (0..bundle.len())
+        .map(|k| bundle.read_phase_frame(k))
+        .collect::<Result<Vec<_>, _>>()
+        .with_context(|| format!("reading the frames of {}", bundle.location()))?;
+    Ok((frames, poses))
+}
+
+/// LAPD's combined filter on a scan, as `nirf-detections/1`, and its trace.
+pub fn baseline_detections(
+    spec: &nirf_tof::SensorSpec,
+    frames: &[PhaseFrame],
+    poses: &[Pose],
+    config: &DetectConfig,
+) -> anyhow::Result<(Detections, serde_json::Value)> {
+    let screen = Screen::find(spec, frames, poses, &config.screen).context("finding the screen")?;
+    let baseline = combined_filter(frames, poses, spec, &BaselineConfig::default());
+    let eye = poses
+        .iter()
+        .map(Pose::position)
+        .sum::<nalgebra::Vector3<f64>>()
+        / poses.len().max(1) as f64;
+    let cameras = baseline
+        .anchors
+        .iter()
+        .map(|a| {
+            // LAPD reports a point in the room; on the screen it is where the line from the
+            // mean sensor position through the anchor meets the screen's plane.
+            let local = screen.slab.to_local(&a.position_m.into());
+            let eye_local = screen.slab.to_local(&eye);
+            let along = local - eye_local;
+            let on_plane = (along.z.abs() > 1e-9)
+                .then(|| eye_local + along * (-eye_local.z / along.z))
+                .filter(|p| {
+                    let uv = screen.uv_of_local(p);
+                    (0.0..=1.0).contains(&uv[0]) && (0.0..=1.0).contains(&uv[1])
+                });
+            let (position, uv) = match on_plane {
+                Some(p) => {
+                    let w = screen.slab.to_world(&p);
+                    ([w.x, w.y, w.z], screen.uv_of_local(&p))
+                }
+                None => (a.position_m, screen.uv_of_local(&local)),
+            };
+            DetectedCamera {
+                position_m: position,
+                screen_uv: Some(uv),
+                cell: screen.grid.cell_of(uv).unwrap_or([0, 0]),
+                confidence: (a.score / a.in_view.max(1) as f64).clamp(0.0, 1.0),
+                votes: Votes {
+                    time_slots: a.in_view as u32,
+                    agreeing: a.sightings as u32,
+                },
+            }
+        })
+        .collect();
+    let detections = Detections {
+        format: DETECTIONS_FORMAT.into(),
+        screen: DetectedScreen {
+            corners_m: screen.corners_world(),
+            grid: GridSize {
+                rows: screen.grid.rows,
+                cols: screen.grid.cols,
+            },
+        },
+        cameras,
+    };
+    let trace = serde_json::json!({ "screen": screen, "baseline": baseline });
+    Ok((detections, trace))
+}
+
+/// Runs `nirf detect`.
+pub fn run(args: DetectArgs) -> anyhow::Result<()> {
+    let start = Instant::now();
+    let bundle = Bundle::open(&args.bundle)
+        .with_context(|| format!("opening bundle {}", args.bundle.display()))?;
+    let spec = bundle.sensor().clone();
+    let (frames, poses) = read_scan(&bundle)?;
+    let config = DetectConfig {
+        stages: Stages::parse(&args.stages).context("--stages")?,
+        ..DetectConfig::default()
+    };
+    let (detections, trace) = match args.method {
+        Method::CombinedFilter => baseline_detections(&spec, &frames, &poses, &config)
+            .with_context(|| format!("running the combined filter on {}", bundle.location()))?,
+        Method::Nirf => {
+            let device = inference_device(&args.device)?;
+            let fitted;
+            let loaded;
+            let (field, meta) = if !config.stages.s2 {
+                (None, None)
+            } else if let Some(dir) = &args.model {
+                loaded = checkpoint::load(dir, &device)
+                    .with_context(|| format!("loading the field {}", dir.display()))?;
+                check_field_matches(&loaded.1, &spec, frames.len(), &scan_name(&bundle))
+                    .with_context(|| format!("--model {}", dir.display()))?;
+                (Some(&loaded.0), Some(&loaded.1))
+            } else {
+                let settings = FitSettings {
+                    device: args.device.clone(),
+                    ..FitSettings::with_iters(args.iters)
+                };
+                fitted = fit(&bundle, &settings)?;
+                (Some(&fitted.field), Some(&fitted.meta))
+            };
+            let trained = field.zip(meta).map(|(field, meta)| TrainedField {
+                field,
+                meta,
+                device: &device,
+            });
+            let run = detect(&spec, &frames, &poses, trained.as_ref(), &config)
+                .with_context(|| format!("detecting in {}", bundle.location()))?;
+            let trace = serde_json::to_value(&run)?;
+            (run.detections, trace)
+        }
+    };
+    if let Some(path) = &args.trace {
+        std::fs::write(path, serde_json::to_string_pretty(&trace)?)
+            .with_context(|| format!("writing {}", path.display()))?;
+    }
+    tracing::info!(scan = %bundle.location(), cameras = detections.cameras.len(), seconds = start.elapsed().as_secs_f64(), "detected");
+    if args.json {
+        println!("{}", serde_json::to_string_pretty(&detections)?);
+    } else {
+        println!(
+            "screen {} x {} cells; {} camera(s) found in {:.1} s",
+            detections.screen.grid.rows,
+            detections.screen.grid.cols,
+            detections.cameras.len(),
+            start.elapsed().as_secs_f64()
+        );
+        for c in &detections.cameras {
+            let uv = c.screen_uv.unwrap_or_default();
+            println!(
+                "  cell {:?} at u {:.3} v {:.3}: confidence {:.2} ({} of {} slots)",
+                c.cell, uv[0], uv[1], c.confidence, c.votes.agreeing, c.votes.time_slots
+            );
+        }
+    }
+    Ok(())
+}

@@ -1,0 +1,219 @@
+//! `nirf detect` and `nirf eval` as people run them: the coarse stage finds the camera of a
+//! simulated phone scan, the baseline runs, and bad input gets errors that name the problem.
+
+use std::path::Path;
+use std::process::{Command, Output};
+
+use nirf_tof::bundle::BundleWriter;
+use nirf_tof::{Encoding, FrameData, PhaseFrame, Pose, SensorSpec};
+
+fn nirf(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_nirf"))
+        .args(args)
+        .env("RUST_LOG", "warn")
+        .output()
+        .expect("nirf runs")
+}
+
+fn text(o: &Output) -> String {
+    format!(
+        "{}{}",
+        String::from_utf8_lossy(&o.stdout),
+        String::from_utf8_lossy(&o.stderr)
+    )
+}
+
+fn simulate(dir: &Path, name: &str, seed: &str, cameras: &str, frames: &str) -> String {
+    let scan = dir.join(name);
+    let s = scan.to_str().expect("utf-8").to_string();
+    let out = nirf(&[
+        "simulate",
+        "--preset",
+        "axon40",
+        "--cameras",
+        cameras,
+        "--seed",
+        seed,
+        "--frames",
+        frames,
+        "--no-noise-free",
+        "--out",
+        &s,
+    ]);
+    assert!(out.status.success(), "{}", text(&out));
+    s
+}
+
+fn distance(a: &serde_json::Value, b: &serde_json::Value) -> f64 {
+    (0..3)
+        .map(|k| {
+            let d = a[k].as_f64().expect("number") - b[k].as_f64().expect("number");
+            d * d
+        })
+        .sum::<f64>()
+        .sqrt()
+}
+
+#[test]
+fn the_coarse_stage_puts_a_detection_on_the_hidden_camera_of_a_phone_scan() {
+    let dir = tempfile::tempdir().expect("tmp");
+    let scan = simulate(dir.path(), "scan", "1", "1", "120");
+    let out = nirf(&["detect", &scan, "--stages", "s1", "--json"]);
+    assert!(out.status.success(), "{}", text(&out));
+    let found: serde_json::Value = serde_json::from_slice(&out.stdout).expect("JSON");
+    assert_eq!(found["format"], "nirf-detections/1");
+    let truth: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(dir.path().join("scan.truth.json")).expect("truth"))
+            .expect("truth JSON");
+    let camera = &truth["cameras"][0]["position_m"];
+    let cameras = found["cameras"].as_array().expect("list");
+    let nearest = cameras
+        .iter()
+        .map(|c| distance(&c["position_m"], camera))
+        .fold(f64::INFINITY, f64::min);
+    // Within the match radius of a phone (8 mm).
+    assert!(
+        nearest < 0.008,
+        "nearest detection {nearest} m from the camera: {found}"
+    );
+    // The strongest detection (most time slots) is the camera.
+    assert!(
+        distance(&cameras[0]["position_m"], camera) < 0.008,
+        "{found}"
+    );
+    // The screen found is the truth's, to within a few millimetres at each corner.
+    for k in 0..4 {
+        let d = distance(
+            &found["screen"]["corners_m"][k],
+            &truth["screen"]["corners_m"][k],
+        );
+        assert!(d < 0.012, "corner {k} off by {d} m");
+    }
+
+    // The baseline runs on the same scan and reports in the same format.
+    let out = nirf(&["detect", &scan, "--method", "combined-filter", "--json"]);
+    assert!(out.status.success(), "{}", text(&out));
+    let baseline: serde_json::Value = serde_json::from_slice(&out.stdout).expect("JSON");
+    assert_eq!(baseline["format"], "nirf-detections/1");
+}
+
+#[test]
+fn a_bundle_with_no_screen_in_view_is_refused_with_the_reason() {
+    let dir = tempfile::tempdir().expect("tmp");
+    let scan = dir.path().join("wall");
+    let spec = SensorSpec::nimbus_3d();
+    let writer =
+        BundleWriter::create(&scan, spec.clone(), Encoding::PhasorF32Npy, None).expect("writer");
+    let mut entries = Vec::new();
+    for k in 0..4u64 {
+        // A bright, even wall filling the view: nothing dark to be a screen.
+        let mut f = PhaseFrame::zeros(spec.width, spec.height);
+        f.p1.iter_mut().for_each(|x| *x = 800.0);
+        f.p2.iter_mut().for_each(|x| *x = 300.0);
+        f.amplitude = f.p1.iter().zip(&f.p2).map(|(a, b)| a.hypot(*b)).collect();
+        let pose = Pose::at([0.01 * k as f64, 0.0, -0.6]);
+        entries.push(
+            writer
+                .write_frame(k, 0.1 * k as f64, Some(pose), &FrameData::Phase(f))
+                .expect("frame"),
+        );
+    }
+    writer.finish(entries).expect("manifest");
+    let out = nirf(&["detect", scan.to_str().expect("utf-8"), "--stages", "s1"]);
+    assert!(!out.status.success());
+    let t = text(&out);
+    assert!(t.contains("no screen"), "{t}");
+}
+
+#[test]
+fn a_model_trained_on_another_scan_is_refused() {
+    let dir = tempfile::tempdir().expect("tmp");
+    let a = simulate(dir.path(), "a", "3", "1", "12");
+    let b = simulate(dir.path(), "b", "4", "1", "12");
+    let model = dir.path().join("model");
+    let m = model.to_str().expect("utf-8");
+    let out = nirf(&[
+        "train",
+        &a,
+        "--out",
+        m,
+        "--iters",
+        "2",
+        "--batch-rays",
+        "64",
+    ]);
+    assert!(out.status.success(), "{}", text(&out));
+    let out = nirf(&["detect", &b, "--model", m]);
+    assert!(!out.status.success());
+    let t = text(&out);
+    assert!(
+        t.contains("trained on scan") && t.contains("--model"),
+        "{t}"
+    );
+    let out = nirf(&["detect", &a, "--stages", "s1,s3"]);
+    assert!(!out.status.success());
+    assert!(
+        text(&out).contains("unknown stage \"s3\""),
+        "{}",
+        text(&out)
+    );
+}
+
+#[test]
+fn eval_quick_writes_a_table_and_one_record_per_scan() {
+    let dir = tempfile::tempdir().expect("tmp");
+    let out_dir = dir.path().join("eval");
+    let o = out_dir.to_str().expect("utf-8");
+    let out = nirf(&[
+        "eval",
+        "--quick",
+        "--group",
+        "no-camera",
+        "--method",
+        "combined-filter",
+        "--scans",
+        "1",
+        "--frames",
+        "12",
+        "--out",
+        o,
+    ]);
+    assert!(out.status.success(), "{}", text(&out));
+    let table = std::fs::read_to_string(out_dir.join("table.md")).expect("table");
+    for preset in ["axon20", "axon30", "axon40", "mix4", "fold4", "tv65"] {
+        assert!(
+            table.contains(&format!("| no-camera | {preset} no camera | 1 |")),
+            "{table}"
+        );
+    }
+    let records = std::fs::read_dir(out_dir.join("scans"))
+        .expect("scans")
+        .count();
+    assert_eq!(records, 6);
+    // At TV distance the screen fills the view and no outline is found: the row says so.
+    let tv: serde_json::Value = serde_json::from_slice(
+        &std::fs::read(out_dir.join("scans/no-camera-tv65-no-camera-1000-combined-filter.json"))
+            .expect("the TV's record"),
+    )
+    .expect("JSON");
+    assert!(
+        tv["outcome"]["error"]
+            .as_str()
+            .is_some_and(|e| e.contains("no screen")),
+        "{tv}"
+    );
+    let summary: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(out_dir.join("summary.json")).expect("summary"))
+            .expect("JSON");
+    // No cameras in any scan: the detection rate has no trials.
+    for row in summary.as_array().expect("rows") {
+        assert_eq!(row["detection"]["total"], 0);
+    }
+    let out = nirf(&["eval", "--quick", "--group", "wall", "--out", o]);
+    assert!(!out.status.success());
+    assert!(
+        text(&out).contains("unknown group \"wall\""),
+        "{}",
+        text(&out)
+    );
+}
