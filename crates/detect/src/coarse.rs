@@ -12,7 +12,8 @@
 
 use std::collections::BTreeMap;
 
-use nirf_tof::{Pose, SensorSpec};
+use nirf_field::slab::{SlabConfig, screen_mask};
+use nirf_tof::{PhaseFrame, Pose, SensorSpec};
 use serde::{Deserialize, Serialize};
 
 use crate::blob::connected_components;
@@ -50,6 +51,8 @@ pub struct CoarseConfig {
     pub edge_margin_px: usize,
     /// A cell is suspicious when blobs land in it in at least this many time slots.
     pub min_slots: usize,
+    /// How each frame's own outline of the screen is found.
+    pub slab: SlabConfig,
 }
 
 impl Default for CoarseConfig {
@@ -60,6 +63,7 @@ impl Default for CoarseConfig {
             max_blob_px: 9,
             edge_margin_px: 2,
             min_slots: 3,
+            slab: SlabConfig::default(),
         }
     }
 }
@@ -155,6 +159,68 @@ pub fn residual_scores(view: &View, width: usize, inside: &[bool], window_px: us
     residual
 }
 
+/// The frame's own screen mask (the dark region around the image centre, see
+/// [`nirf_field::slab::screen_mask`]) with its holes filled; `None` when the frame shows no
+/// outline.
+fn filled_screen_mask(view: &View, spec: &SensorSpec, config: &CoarseConfig) -> Option<Vec<bool>> {
+    let (w, h) = (spec.width as usize, spec.height as usize);
+    let n = w * h;
+    let frame = PhaseFrame {
+        width: spec.width,
+        height: spec.height,
+        p1: view.p1.clone(),
+        p2: view.p2.clone(),
+        amplitude: view
+            .p1
+            .iter()
+            .zip(&view.p2)
+            .map(|(a, b)| a.hypot(*b))
+            .collect(),
+        saturated: vec![false; n],
+        valid: view.valid.clone(),
+    };
+    let slab = SlabConfig {
+        erode_px: 0,
+        ..config.slab.clone()
+    };
+    let mask = screen_mask(&frame, &slab);
+    if !mask.iter().any(|m| *m) {
+        return None;
+    }
+    // Everything not reachable from the border through non-screen pixels is screen.
+    let mut outside = vec![false; n];
+    let mut queue = std::collections::VecDeque::new();
+    for i in 0..n {
+        let (u, v) = (i % w, i / w);
+        if (u == 0 || v == 0 || u + 1 == w || v + 1 == h) && !mask[i] {
+            outside[i] = true;
+            queue.push_back(i);
+        }
+    }
+    while let Some(i) = queue.pop_front() {
+        let (u, v) = (i % w, i / w);
+        let mut visit = |j: usize| {
+            if !outside[j] && !mask[j] {
+                outside[j] = true;
+                queue.push_back(j);
+            }
+        };
+        if u > 0 {
+            visit(i - 1);
+        }
+        if u + 1 < w {
+            visit(i + 1);
+        }
+        if v > 0 {
+            visit(i - w);
+        }
+        if v + 1 < h {
+            visit(i + w);
+        }
+    }
+    Some(outside.iter().map(|o| !o).collect())
+}
+
 /// `mask` less every pixel within `by` pixels (4-neighbour steps) of its outside.
 fn erode(mask: &[bool], width: usize, by: usize) -> Vec<bool> {
     let n = mask.len();
@@ -196,6 +262,14 @@ pub fn view_reflections(
                     .is_some_and(|uv| (0.0..=1.0).contains(&uv[0]) && (0.0..=1.0).contains(&uv[1]))
         })
         .collect();
+    // Where the data agree: the dark region the frame shows (its holes filled, so that the
+    // highlight and the camera stay in). A pose a few millimetres off would otherwise put the
+    // panel's edge inside the projected outline.
+    let seen = filled_screen_mask(view, spec, config);
+    let on_screen: Vec<bool> = match seen {
+        Some(seen) => on_screen.iter().zip(&seen).map(|(a, b)| *a && *b).collect(),
+        None => on_screen,
+    };
     let inside = erode(&on_screen, width, config.edge_margin_px);
     if inside.iter().filter(|x| **x).count() < 50 {
         return None;

@@ -5,7 +5,7 @@ use burn::prelude::Device;
 use nalgebra::Vector3;
 use nirf_field::NirfField;
 use nirf_field::checkpoint::CheckpointMeta;
-use nirf_field::query::query_rays;
+use nirf_field::query::{RayProfile, query_rays};
 use nirf_field::render::RayBatch;
 use nirf_field::scan::{heldout_frames, time_code_frame};
 use nirf_tof::truth::{
@@ -16,7 +16,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::coarse::{CoarseConfig, CoarseResult, SuspiciousCell, View, coarse_stage};
 use crate::error::{DetectError, Result};
-use crate::fine::{PatternConfig, PatternVerdict, test_profile};
+use crate::fine::{PatternConfig, PatternVerdict, shows_camera, test_profile};
 use crate::screen::{Screen, ScreenConfig};
 
 /// Which stages run (the paper's ablation: without S1 every cell and slot goes to the fine
@@ -80,6 +80,9 @@ pub struct DetectConfig {
     /// The fine stage traces from the slot's pose and from poses moved this far along the
     /// sensor's x and y axes, metres (the paper's "several poses around each time").
     pub pose_offset_m: f64,
+    /// The plain panel the fine stage compares with lies this many cells from the
+    /// suspicious point, along each screen axis.
+    pub neighbour_offset_cells: f64,
 }
 
 impl Default for DetectConfig {
@@ -90,6 +93,7 @@ impl Default for DetectConfig {
             pattern: PatternConfig::default(),
             stages: Stages::default(),
             pose_offset_m: 0.005,
+            neighbour_offset_cells: 0.5,
         }
     }
 }
@@ -104,6 +108,19 @@ pub struct TrainedField<'a> {
     pub device: &'a Device,
 }
 
+/// One traced ray of the fine stage.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct RayVerdict {
+    /// Its time slot.
+    pub slot: usize,
+    /// The pattern test along it.
+    pub pattern: PatternVerdict,
+    /// Its return over the median of the rays through the panel beside it.
+    pub contrast: f64,
+    /// Whether it shows the camera.
+    pub camera: bool,
+}
+
 /// The fine stage's verdict on one cell.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct CellVerdict {
@@ -112,7 +129,7 @@ pub struct CellVerdict {
     /// Slots whose rays showed the pattern.
     pub agreeing_slots: Vec<usize>,
     /// Every ray's verdict, slot by slot.
-    pub rays: Vec<(usize, PatternVerdict)>,
+    pub rays: Vec<RayVerdict>,
     /// Whether the cell holds a camera.
     pub camera: bool,
 }
@@ -194,7 +211,65 @@ fn poses_around(pose: &Pose, offset: f64) -> Vec<Pose> {
     out
 }
 
-/// Traces the rays of every slot of `cell` and votes.
+/// Appends the ray from `pose` through world point `target` (in the slab's frame, with time
+/// code `code`) to `batch`; returns where it crosses the surface, or `None` when it misses
+/// the slab or runs along the surface.
+fn push_ray(
+    batch: &mut RayBatch,
+    slab: &nirf_field::ScreenSlab,
+    pose: &Pose,
+    target: &Vector3<f64>,
+    code: i64,
+) -> Option<f64> {
+    let origin = slab.to_local(&pose.position());
+    let dir = (slab.to_local(target) - origin).normalize();
+    let (t0, t1) = slab.intersect_local(&origin, &dir)?;
+    if dir.z.abs() < 1e-6 {
+        return None;
+    }
+    batch.push(
+        [origin.x as f32, origin.y as f32, origin.z as f32],
+        [dir.x as f32, dir.y as f32, dir.z as f32],
+        t0 as f32,
+        t1 as f32,
+        code,
+    );
+    Some(-origin.z / dir.z)
+}
+
+/// The field along the ray from slot `slot`'s pose through screen point `uv`, and where
+/// that ray crosses the surface (for reports).
+pub fn ray_through(
+    uv: [f64; 2],
+    slot: usize,
+    screen: &Screen,
+    trained: &TrainedField<'_>,
+) -> Option<(RayProfile, f64)> {
+    let meta = trained.meta;
+    let pose = meta.poses.get(slot)?;
+    let heldout = heldout_frames(meta.poses.len());
+    let code = time_code_frame(slot, &heldout, meta.poses.len()) as i64;
+    let mut batch = RayBatch::default();
+    let surface_t = push_ray(
+        &mut batch,
+        &meta.slab,
+        pose,
+        &screen.world_of_uv(uv, 0.0),
+        code,
+    )?;
+    let profile = query_rays(
+        trained.field,
+        &meta.layout.field,
+        &meta.layout.grid,
+        &meta.layout.sampling,
+        &batch,
+        trained.device,
+    )
+    .pop()?;
+    Some((profile, surface_t))
+}
+
+/// Traces the rays of every slot of `cell` (and of the plain panel beside it) and votes.
 fn fine_stage(
     cell: &SuspiciousCell,
     screen: &Screen,
@@ -205,32 +280,30 @@ fn fine_stage(
     let frames = meta.poses.len();
     let heldout = heldout_frames(frames);
     let slab = &meta.slab;
-    let target = screen.world_of_uv(cell.uv, 0.0);
+    let (du, dv) = (
+        config.neighbour_offset_cells / f64::from(screen.grid.cols),
+        config.neighbour_offset_cells / f64::from(screen.grid.rows),
+    );
+    let points: Vec<Vector3<f64>> = [[0.0, 0.0], [du, 0.0], [-du, 0.0], [0.0, dv], [0.0, -dv]]
+        .iter()
+        .map(|o| screen.world_of_uv([cell.uv[0] + o[0], cell.uv[1] + o[1]], 0.0))
+        .collect();
     let mut batch = RayBatch::default();
-    let mut owners: Vec<(usize, f64)> = Vec::new();
+    // (slot, group, index within the group, surface crossing)
+    let mut owners: Vec<(usize, usize, usize, f64)> = Vec::new();
+    let mut groups = 0;
     for &slot in &cell.slots {
         let Some(pose) = meta.poses.get(slot) else {
             continue;
         };
         let code = time_code_frame(slot, &heldout, frames) as i64;
         for p in poses_around(pose, config.pose_offset_m) {
-            let origin = slab.to_local(&p.position());
-            let dir = (slab.to_local(&target) - origin).normalize();
-            let Some((t0, t1)) = slab.intersect_local(&origin, &dir) else {
-                continue;
-            };
-            if dir.z.abs() < 1e-6 {
-                continue;
+            for (k, target) in points.iter().enumerate() {
+                if let Some(surface_t) = push_ray(&mut batch, slab, &p, target, code) {
+                    owners.push((slot, groups, k, surface_t));
+                }
             }
-            let surface_t = -origin.z / dir.z;
-            batch.push(
-                [origin.x as f32, origin.y as f32, origin.z as f32],
-                [dir.x as f32, dir.y as f32, dir.z as f32],
-                t0 as f32,
-                t1 as f32,
-                code,
-            );
-            owners.push((slot, surface_t));
+            groups += 1;
         }
     }
     let profiles = if batch.is_empty() {
@@ -245,20 +318,36 @@ fn fine_stage(
             trained.device,
         )
     };
-    let rays: Vec<(usize, PatternVerdict)> = profiles
+    let verdicts: Vec<PatternVerdict> = profiles
         .iter()
         .zip(&owners)
-        .map(|(profile, &(slot, surface_t))| {
-            (slot, test_profile(profile, surface_t, &config.pattern))
-        })
+        .map(|(profile, o)| test_profile(profile, o.3, &config.pattern))
         .collect();
+    let mut rays = Vec::new();
+    for g in 0..groups {
+        let members: Vec<usize> = (0..owners.len()).filter(|&i| owners[i].1 == g).collect();
+        let Some(&centre) = members.iter().find(|&&i| owners[i].2 == 0) else {
+            continue;
+        };
+        let neighbours: Vec<PatternVerdict> = members
+            .iter()
+            .filter(|&&i| owners[i].2 != 0)
+            .map(|&i| verdicts[i])
+            .collect();
+        let (camera, contrast) = shows_camera(&verdicts[centre], &neighbours, &config.pattern);
+        rays.push(RayVerdict {
+            slot: owners[centre].0,
+            pattern: verdicts[centre],
+            contrast,
+            camera,
+        });
+    }
     let agreeing_slots: Vec<usize> = cell
         .slots
         .iter()
         .copied()
         .filter(|&slot| {
-            let of_slot: Vec<&PatternVerdict> =
-                rays.iter().filter(|r| r.0 == slot).map(|r| &r.1).collect();
+            let of_slot: Vec<&RayVerdict> = rays.iter().filter(|r| r.slot == slot).collect();
             let yes = of_slot.iter().filter(|v| v.camera).count();
             !of_slot.is_empty() && 2 * yes > of_slot.len()
         })
@@ -379,8 +468,8 @@ fn camera_of(v: &CellVerdict, screen: &Screen) -> DetectedCamera {
     let deep: Vec<f64> = v
         .rays
         .iter()
-        .filter(|r| r.1.camera && v.agreeing_slots.contains(&r.0))
-        .map(|r| r.1.deep_t - r.1.surface_t)
+        .filter(|r| r.camera && r.pattern.camera && v.agreeing_slots.contains(&r.slot))
+        .map(|r| r.pattern.deep_t - r.pattern.surface_t)
         .collect();
     // Depth behind the surface along the rays, roughly the depth behind the plane.
     let depth = if deep.is_empty() {

@@ -6,6 +6,16 @@
 //! plots is taken here as each sample's share of the returned signal,
 //! `T(t)^2 (1 - exp(-sigma dt)) R(t) / t^2` (what the phase rendering equation sums), so that
 //! reflectance the ray never reaches (behind an opaque surface) does not count.
+//!
+//! The full pattern needs the field to place the camera's return behind the surface. The
+//! phase cannot do that on its own: at 11.78 MHz a lens 3 mm behind the panel moves the
+//! phase by 0.0016 rad, far below the noise, so only parallax between views separates the two
+//! returns, and a field trained on tracked poses a few millimetres off puts the camera's
+//! return on the surface. So by default a ray shows the camera when its return, from the
+//! surface to the search depth, is [`PatternConfig::min_contrast`] times that of rays through
+//! the plain panel beside it from the same pose and the screen is translucent there
+//! (Observation 1's retro-reflection, seen through the field); with
+//! [`PatternConfig::require_deep_peak`] the second drop and larger deep peak are required too.
 
 use nirf_field::query::RayProfile;
 use serde::{Deserialize, Serialize};
@@ -28,6 +38,10 @@ pub struct PatternConfig {
     pub deep_over_surface: f64,
     /// Between the peaks the return falls below this share of the surface peak.
     pub valley_share: f64,
+    /// The ray's return is at least this many times the median of its neighbours'.
+    pub min_contrast: f64,
+    /// Whether a camera ray must also show the deep peak and second drop.
+    pub require_deep_peak: bool,
 }
 
 impl Default for PatternConfig {
@@ -40,6 +54,8 @@ impl Default for PatternConfig {
             min_transmittance_past_surface: 0.05,
             deep_over_surface: 1.2,
             valley_share: 0.8,
+            min_contrast: 1.5,
+            require_deep_peak: false,
         }
     }
 }
@@ -61,6 +77,8 @@ pub struct PatternVerdict {
     pub transmittance_past_surface: f64,
     /// Transmittance just past the deep peak.
     pub transmittance_past_deep: f64,
+    /// The return summed from the surface (less its tolerance) to the search depth.
+    pub return_total: f64,
 }
 
 /// Each sample's share of the returned signal (see the module docs).
@@ -104,7 +122,14 @@ pub fn test_profile(
         deep_peak: 0.0,
         transmittance_past_surface: f64::NAN,
         transmittance_past_deep: f64::NAN,
+        return_total: 0.0,
     };
+    verdict.return_total = (0..w.len())
+        .filter(|&k| {
+            t[k] >= surface_t - config.surface_tolerance_m && t[k] <= surface_t + config.max_depth_m
+        })
+        .map(|k| w[k])
+        .sum();
     let n = w.len();
     if n < 4 {
         return verdict;
@@ -146,6 +171,34 @@ pub fn test_profile(
         && w[d] >= config.deep_over_surface * w[s]
         && valley <= config.valley_share * w[s];
     verdict
+}
+
+/// Whether a ray shows the camera, given the verdicts of rays through the plain panel beside
+/// it from the same pose (see the module docs). Returns the decision and the contrast.
+pub fn shows_camera(
+    centre: &PatternVerdict,
+    neighbours: &[PatternVerdict],
+    config: &PatternConfig,
+) -> (bool, f64) {
+    let mut around: Vec<f64> = neighbours.iter().map(|v| v.return_total).collect();
+    if around.is_empty() {
+        return (false, f64::NAN);
+    }
+    around.sort_by(f64::total_cmp);
+    let base = around[around.len() / 2];
+    let contrast = if base > 0.0 {
+        centre.return_total / base
+    } else if centre.return_total > 0.0 {
+        f64::INFINITY
+    } else {
+        0.0
+    };
+    let translucent = centre.transmittance_past_surface >= config.min_transmittance_past_surface;
+    let deep = !config.require_deep_peak || centre.camera;
+    (
+        contrast >= config.min_contrast && translucent && deep,
+        contrast,
+    )
 }
 
 #[cfg(test)]
@@ -224,6 +277,37 @@ mod tests {
         // The same ray with the surface expected elsewhere finds no surface peak at all.
         let v = test_profile(&spot, 0.590, &PatternConfig::default());
         assert!(!v.camera && v.surface_t.is_nan(), "{v:?}");
+    }
+
+    #[test]
+    fn a_ray_stands_out_only_against_a_plainer_panel_beside_it() {
+        let config = PatternConfig::default();
+        let panel = test_profile(&profile(&[(0.600, 600.0, 0.05)]), 0.600, &config);
+        let camera = test_profile(
+            &profile(&[(0.600, 600.0, 0.05), (0.604, 3000.0, 1.0)]),
+            0.600,
+            &config,
+        );
+        // The camera's window returns far more than the panel around it.
+        let (yes, contrast) = shows_camera(&camera, &[panel, panel, panel, panel], &config);
+        assert!(yes && contrast > 5.0, "{contrast}");
+        // The plain panel against itself: contrast 1.
+        let (no, contrast) = shows_camera(&panel, &[panel, panel, panel, panel], &config);
+        assert!(!no && (contrast - 1.0).abs() < 1e-9, "{contrast}");
+        // A bright spot on an opaque panel stands out but lets nothing through.
+        let spot = test_profile(&profile(&[(0.600, 20000.0, 5.0)]), 0.600, &config);
+        let (no, contrast) = shows_camera(&spot, &[panel, panel, panel, panel], &config);
+        assert!(!no && contrast > 2.0, "{contrast}");
+        // Requiring the deep peak: the camera still passes, a translucent bright window
+        // with nothing behind it does not.
+        let strict = PatternConfig {
+            require_deep_peak: true,
+            ..PatternConfig::default()
+        };
+        let window = test_profile(&profile(&[(0.600, 600.0, 0.5)]), 0.600, &strict);
+        assert!(shows_camera(&camera, &[panel, panel, panel], &strict).0);
+        assert!(shows_camera(&window, &[panel, panel, panel], &config).0);
+        assert!(!shows_camera(&window, &[panel, panel, panel], &strict).0);
     }
 
     #[test]

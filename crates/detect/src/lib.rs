@@ -15,6 +15,7 @@
 //! - [`coarse`]: the coarse stage;
 //! - [`fine`]: the fine stage's pattern test on ray profiles;
 //! - [`detector`]: both stages, the votes, and the `nirf-detections/1` result;
+//! - [`report`]: the PNG report of a run;
 //! - [`score`]: detections matched against the truth, rates with Wilson intervals;
 //! - [`evaluation`]: the suite's rows and the summary table;
 //! - [`baseline`]: LAPD's combined filter;
@@ -29,6 +30,7 @@ pub mod evaluation;
 pub mod fine;
 pub mod grid;
 pub mod homography;
+pub mod report;
 pub mod score;
 pub mod screen;
 

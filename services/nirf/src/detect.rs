@@ -7,7 +7,8 @@ use std::time::Instant;
 use anyhow::{Context, bail};
 use clap::{Args, ValueEnum};
 use nirf_detect::baseline::{BaselineConfig, combined_filter};
-use nirf_detect::detector::check_field_matches;
+use nirf_detect::detector::{check_field_matches, ray_through};
+use nirf_detect::report::{ReportInputs, render_report};
 use nirf_detect::screen::Screen;
 use nirf_detect::{DetectConfig, Stages, TrainedField, detect};
 use nirf_field::checkpoint;
@@ -45,12 +46,22 @@ pub struct DetectArgs {
     /// Optimiser steps when training first.
     #[arg(long, default_value_t = 2000)]
     iters: usize,
+    /// Rays per step when training first.
+    #[arg(long, default_value_t = 2048)]
+    batch_rays: usize,
+    /// Grid cells at most when training first.
+    #[arg(long, default_value_t = 250_000)]
+    max_cells: usize,
     /// Compute device: flex (CPU), cuda, wgpu.
     #[arg(long, default_value = "flex")]
     device: String,
     /// Print the result (`nirf-detections/1`) as JSON on stdout.
     #[arg(long)]
     json: bool,
+    /// Write a PNG report: the screen with the grid, suspicious cells and cameras, the
+    /// coarse stage's votes, and the field along a ray through each camera (NIRF only).
+    #[arg(long)]
+    report: Option<PathBuf>,
     /// Also write everything the detector found on the way (screen, coarse reflections,
     /// suspicious cells, every ray's verdict) as JSON to this file.
     #[arg(long)]
@@ -137,6 +148,62 @@ pub fn baseline_detections(
     Ok((detections, trace))
 }
 
+/// Draws the report of `run` into `path`: the backdrop is the middle frame of the strongest
+/// camera's (or suspicious cell's) time slots, the ray plots come from the field.
+fn write_report(
+    path: &std::path::Path,
+    run: &nirf_detect::DetectionRun,
+    spec: &nirf_tof::SensorSpec,
+    frames: &[PhaseFrame],
+    poses: &[Pose],
+    trained: Option<&TrainedField<'_>>,
+) -> anyhow::Result<()> {
+    // Cells to show rays for: the confirmed cameras, else the strongest suspicious cell.
+    let mut shown: Vec<([f64; 2], Vec<usize>)> = run
+        .detections
+        .cameras
+        .iter()
+        .take(3)
+        .filter_map(|c| {
+            let v = run.verdicts.iter().find(|v| v.cell.cell == c.cell)?;
+            Some((v.cell.uv, v.agreeing_slots.clone()))
+        })
+        .collect();
+    if shown.is_empty() {
+        shown.extend(
+            run.coarse
+                .suspicious
+                .first()
+                .map(|c| (c.uv, c.slots.clone())),
+        );
+    }
+    let slot = shown
+        .first()
+        .and_then(|(_, slots)| slots.get(slots.len() / 2).copied())
+        .unwrap_or(frames.len() / 2)
+        .min(frames.len().saturating_sub(1));
+    let profiles = match trained {
+        Some(t) => shown
+            .iter()
+            .filter_map(|(uv, slots)| {
+                let s = slots.get(slots.len() / 2).copied().unwrap_or(slot);
+                ray_through(*uv, s, &run.screen, t)
+            })
+            .collect(),
+        None => Vec::new(),
+    };
+    let image = render_report(
+        run,
+        &ReportInputs {
+            spec,
+            frame: &frames[slot],
+            pose: &poses[slot],
+            profiles,
+        },
+    );
+    std::fs::write(path, image.to_png()).with_context(|| format!("writing {}", path.display()))
+}
+
 /// Runs `nirf detect`.
 pub fn run(args: DetectArgs) -> anyhow::Result<()> {
     let start = Instant::now();
@@ -148,6 +215,9 @@ pub fn run(args: DetectArgs) -> anyhow::Result<()> {
         stages: Stages::parse(&args.stages).context("--stages")?,
         ..DetectConfig::default()
     };
+    if args.report.is_some() && args.method != Method::Nirf {
+        bail!("--report draws NIRF's stages: it needs --method nirf");
+    }
     let (detections, trace) = match args.method {
         Method::CombinedFilter => baseline_detections(&spec, &frames, &poses, &config)
             .with_context(|| format!("running the combined filter on {}", bundle.location()))?,
@@ -166,6 +236,8 @@ pub fn run(args: DetectArgs) -> anyhow::Result<()> {
             } else {
                 let settings = FitSettings {
                     device: args.device.clone(),
+                    batch_rays: args.batch_rays,
+                    max_cells: args.max_cells,
                     ..FitSettings::with_iters(args.iters)
                 };
                 fitted = fit(&bundle, &settings)?;
@@ -178,6 +250,9 @@ pub fn run(args: DetectArgs) -> anyhow::Result<()> {
             });
             let run = detect(&spec, &frames, &poses, trained.as_ref(), &config)
                 .with_context(|| format!("detecting in {}", bundle.location()))?;
+            if let Some(path) = &args.report {
+                write_report(path, &run, &spec, &frames, &poses, trained.as_ref())?;
+            }
             let trace = serde_json::to_value(&run)?;
             (run.detections, trace)
         }

@@ -10,7 +10,7 @@ use nirf_detect::evaluation::{
     Condition, Group, Method, ScanOutcome, conditions, summarise, table_markdown,
 };
 use nirf_detect::score::score_scan;
-use nirf_detect::{DetectConfig, TrainedField, detect};
+use nirf_detect::{DetectConfig, Stages, TrainedField, detect};
 use nirf_field::device::inference_device;
 use nirf_tof::truth::{Detections, Truth};
 use nirf_tof::{Bundle, SimulationConfig, Simulator};
@@ -58,6 +58,13 @@ pub struct EvalArgs {
     /// Seed of the first scan of every row; scan k uses seed + k.
     #[arg(long, default_value_t = 1000)]
     seed: u64,
+    /// NIRF's stages on every row but the ablation's (which sets its own): s1, s2 or s1,s2.
+    #[arg(long, default_value = "s1,s2")]
+    stages: String,
+    /// Give the detector the exact sensor poses instead of tracked ones (an upper bound for
+    /// what pose refinement can bring).
+    #[arg(long)]
+    exact_poses: bool,
     /// Compute device for the fields: flex (CPU), cuda, wgpu.
     #[arg(long, default_value = "flex")]
     device: String,
@@ -144,7 +151,17 @@ pub fn run(args: EvalArgs) -> anyhow::Result<()> {
         progress: false,
         ..FitSettings::with_iters(iters)
     };
-    let rows: Vec<Condition> = groups.iter().flat_map(|g| conditions(*g)).collect();
+    let stages = Stages::parse(&args.stages).context("--stages")?;
+    let rows: Vec<Condition> = groups
+        .iter()
+        .flat_map(|g| conditions(*g))
+        .map(|mut c| {
+            if c.group != Group::Ablation {
+                c.stages = stages;
+            }
+            c
+        })
+        .collect();
     let scans_dir = args.out.join("scans");
     std::fs::create_dir_all(&scans_dir)
         .with_context(|| format!("creating {}", scans_dir.display()))?;
@@ -165,6 +182,11 @@ pub fn run(args: EvalArgs) -> anyhow::Result<()> {
                 frames,
                 write_noise_free: false,
                 scan_id: Some(name.clone()),
+                tracking: if args.exact_poses {
+                    crate::simulate::exact_tracking()
+                } else {
+                    nirf_tof::trajectory::TrackingNoise::default()
+                },
                 ..SimulationConfig::default()
             });
             sim.write(&bundle_dir, Some(&truth_path), &|| {})
@@ -222,8 +244,10 @@ pub fn run(args: EvalArgs) -> anyhow::Result<()> {
     std::fs::write(
         &table_path,
         format!(
-            "# nirf eval{}\n\n{scans} scans per row, {frames} frames, {iters} training steps, seeds from {}; {:.0} s.\n\n{table}",
+            "# nirf eval{}\n\n{scans} scans per row, {frames} frames, {iters} training steps, NIRF stages {}, {} poses, seeds from {}; {:.0} s.\n\n{table}",
             if args.quick { " --quick" } else { "" },
+            args.stages,
+            if args.exact_poses { "exact" } else { "tracked" },
             args.seed,
             start.elapsed().as_secs_f64()
         ),

@@ -10,6 +10,7 @@ use nirf_tof::scene::{
 };
 use nirf_tof::sensor::Hdr;
 use nirf_tof::simulate::{SimulationConfig, Simulator};
+use nirf_tof::trajectory::TrackingNoise;
 
 /// Arguments of `nirf simulate`.
 #[derive(Debug, Args)]
@@ -62,6 +63,10 @@ pub struct SimulateArgs {
     /// Write no poses into the manifest (they are then estimated from the data).
     #[arg(long)]
     no_poses: bool,
+    /// Write the exact sensor poses instead of tracked ones (no tracking noise or drift): for
+    /// measuring what the detector does once poses are as good as they can be.
+    #[arg(long)]
+    exact_poses: bool,
     /// Skip the noise-free phase outputs beside the truth.
     #[arg(long)]
     no_noise_free: bool,
@@ -106,6 +111,16 @@ fn parse_camera(text: &str) -> anyhow::Result<CameraPlacement> {
         fov_deg: check(3, "field of view (degrees)", 10.0, 179.0)?,
         depth_mm: check(4, "depth behind the surface (mm)", 0.0, 100.0)?,
     })
+}
+
+/// Tracking without noise or drift: the written poses are the exact ones.
+pub fn exact_tracking() -> TrackingNoise {
+    TrackingNoise {
+        position_m: 0.0,
+        orientation_deg: 0.0,
+        position_drift_m: 0.0,
+        orientation_drift_deg: 0.0,
+    }
 }
 
 /// Builds the simulation configuration from the command line.
@@ -174,6 +189,11 @@ pub fn config_from_args(args: &SimulateArgs) -> anyhow::Result<SimulationConfig>
         write_poses: !args.no_poses,
         write_noise_free: !args.no_noise_free,
         sensor_model,
+        tracking: if args.exact_poses {
+            exact_tracking()
+        } else {
+            TrackingNoise::default()
+        },
         ..SimulationConfig::default()
     })
 }

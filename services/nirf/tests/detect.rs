@@ -24,22 +24,26 @@ fn text(o: &Output) -> String {
 }
 
 fn simulate(dir: &Path, name: &str, seed: &str, cameras: &str, frames: &str) -> String {
+    simulate_with(
+        dir,
+        name,
+        &["--cameras", cameras, "--seed", seed, "--frames", frames],
+    )
+}
+
+fn simulate_with(dir: &Path, name: &str, extra: &[&str]) -> String {
     let scan = dir.join(name);
     let s = scan.to_str().expect("utf-8").to_string();
-    let out = nirf(&[
+    let mut args = vec![
         "simulate",
         "--preset",
         "axon40",
-        "--cameras",
-        cameras,
-        "--seed",
-        seed,
-        "--frames",
-        frames,
         "--no-noise-free",
         "--out",
         &s,
-    ]);
+    ];
+    args.extend_from_slice(extra);
+    let out = nirf(&args);
     assert!(out.status.success(), "{}", text(&out));
     s
 }
@@ -58,8 +62,30 @@ fn distance(a: &serde_json::Value, b: &serde_json::Value) -> f64 {
 fn the_coarse_stage_puts_a_detection_on_the_hidden_camera_of_a_phone_scan() {
     let dir = tempfile::tempdir().expect("tmp");
     let scan = simulate(dir.path(), "scan", "1", "1", "120");
-    let out = nirf(&["detect", &scan, "--stages", "s1", "--json"]);
+    let report = dir.path().join("report.png");
+    let out = nirf(&[
+        "detect",
+        &scan,
+        "--stages",
+        "s1",
+        "--json",
+        "--report",
+        report.to_str().expect("utf-8"),
+    ]);
     assert!(out.status.success(), "{}", text(&out));
+    // The report outlines the suspicious cells in yellow.
+    let bytes = std::fs::read(&report).expect("report written");
+    let mut reader = png::Decoder::new(std::io::Cursor::new(bytes))
+        .read_info()
+        .expect("a PNG");
+    let mut pixels = vec![0u8; reader.output_buffer_size().expect("size")];
+    let info = reader.next_frame(&mut pixels).expect("decodes");
+    assert_eq!(info.color_type, png::ColorType::Rgb);
+    let yellow = pixels[..info.buffer_size()]
+        .chunks(3)
+        .filter(|p| p == &[255, 220, 0])
+        .count();
+    assert!(yellow > 50, "{yellow} yellow pixels");
     let found: serde_json::Value = serde_json::from_slice(&out.stdout).expect("JSON");
     assert_eq!(found["format"], "nirf-detections/1");
     let truth: serde_json::Value =
@@ -95,6 +121,59 @@ fn the_coarse_stage_puts_a_detection_on_the_hidden_camera_of_a_phone_scan() {
     assert!(out.status.success(), "{}", text(&out));
     let baseline: serde_json::Value = serde_json::from_slice(&out.stdout).expect("JSON");
     assert_eq!(baseline["format"], "nirf-detections/1");
+}
+
+/// Both stages with a small field trained first (150 steps on 60 frames).
+fn detect_both_stages(scan: &str) -> serde_json::Value {
+    let out = nirf(&[
+        "detect",
+        scan,
+        "--iters",
+        "150",
+        "--batch-rays",
+        "1024",
+        "--max-cells",
+        "60000",
+        "--json",
+    ]);
+    assert!(out.status.success(), "{}", text(&out));
+    serde_json::from_slice(&out.stdout).expect("JSON")
+}
+
+#[test]
+fn both_stages_confirm_the_camera_on_exact_poses_and_raise_nothing_on_a_bare_screen() {
+    let dir = tempfile::tempdir().expect("tmp");
+    let exact = ["--exact-poses", "--frames", "60"];
+    let scan = simulate_with(dir.path(), "cam", &[&exact[..], &["--seed", "1"]].concat());
+    let found = detect_both_stages(&scan);
+    let truth: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(dir.path().join("cam.truth.json")).expect("truth"))
+            .expect("truth JSON");
+    let cameras = found["cameras"].as_array().expect("list");
+    assert_eq!(cameras.len(), 1, "{found}");
+    let d = distance(
+        &cameras[0]["position_m"],
+        &truth["cameras"][0]["position_m"],
+    );
+    assert!(d < 0.008, "{d} m from the camera: {found}");
+    let votes = &cameras[0]["votes"];
+    let (slots, agreeing) = (
+        votes["time_slots"].as_u64().expect("slots"),
+        votes["agreeing"].as_u64().expect("agreeing"),
+    );
+    assert!(slots >= 3 && 2 * agreeing > slots, "{votes}");
+
+    let bare = simulate_with(
+        dir.path(),
+        "bare",
+        &[&exact[..], &["--seed", "2", "--cameras", "0"]].concat(),
+    );
+    let found = detect_both_stages(&bare);
+    assert_eq!(
+        found["cameras"].as_array().expect("list").len(),
+        0,
+        "{found}"
+    );
 }
 
 #[test]
