@@ -134,6 +134,17 @@ pub struct CellVerdict {
     pub camera: bool,
 }
 
+/// Wall time of each part of a run, seconds.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+pub struct StageSeconds {
+    /// Finding the screen (and aligning the poses when no field is given).
+    pub screen: f64,
+    /// The coarse stage.
+    pub coarse: f64,
+    /// The fine stage.
+    pub fine: f64,
+}
+
 /// Everything the detector found, the result and how it got there.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct DetectionRun {
@@ -145,6 +156,8 @@ pub struct DetectionRun {
     pub coarse: CoarseResult,
     /// The fine stage's verdicts.
     pub verdicts: Vec<CellVerdict>,
+    /// How long each part took.
+    pub seconds: StageSeconds,
 }
 
 /// The views of the captured frames, one time slot each.
@@ -397,12 +410,20 @@ pub fn detect(
             reason: "the fine stage (s2) needs a trained field".into(),
         });
     }
-    let screen = match field {
-        Some(t) => Screen::from_slab(t.meta.slab.clone(), spec, poses, &config.screen)?,
-        None => Screen::find(spec, frames, poses, &config.screen)?,
+    let clock = std::time::Instant::now();
+    let mut seconds = StageSeconds::default();
+    // The poses the views are seen from: the field's (aligned when it was trained), else
+    // the tracked ones aligned to the screen's outline here.
+    let (screen, poses) = match field {
+        Some(t) => (
+            Screen::from_slab(t.meta.slab.clone(), spec, &t.meta.poses, &config.screen)?,
+            t.meta.poses.clone(),
+        ),
+        None => Screen::find_aligned(spec, frames, poses, &config.screen)?,
     };
+    seconds.screen = clock.elapsed().as_secs_f64();
     let coarse = if config.stages.s1 {
-        let views = frame_views(frames, poses);
+        let views = frame_views(frames, &poses);
         coarse_stage(&views, spec, &screen, &config.coarse)
     } else {
         CoarseResult {
@@ -415,6 +436,7 @@ pub fn detect(
         suspicious = coarse.suspicious.len(),
         "coarse stage"
     );
+    seconds.coarse = clock.elapsed().as_secs_f64() - seconds.screen;
     let mut verdicts = Vec::new();
     let mut cameras = Vec::new();
     match (config.stages.s2, field) {
@@ -445,6 +467,7 @@ pub fn detect(
         }
     }
     let cameras = merge_neighbours(cameras, &screen);
+    seconds.fine = clock.elapsed().as_secs_f64() - seconds.screen - seconds.coarse;
     Ok(DetectionRun {
         detections: Detections {
             format: DETECTIONS_FORMAT.into(),
@@ -460,6 +483,7 @@ pub fn detect(
         screen,
         coarse,
         verdicts,
+        seconds,
     })
 }
 

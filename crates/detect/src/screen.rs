@@ -10,6 +10,7 @@
 //! comes from its four projected corners.
 
 use nalgebra::Vector3;
+use nirf_field::outline_align::aligned_poses;
 use nirf_field::slab::{ScreenSlab, SlabConfig};
 use nirf_tof::{PhaseFrame, Pose, SensorSpec};
 use serde::{Deserialize, Serialize};
@@ -73,6 +74,22 @@ impl Screen {
         let slab = ScreenSlab::estimate(spec, frames, poses, &config.slab)
             .map_err(|e| DetectError::NoScreen(e.to_string()))?;
         Self::from_slab(slab, spec, poses, config)
+    }
+
+    /// Finds the screen as [`Screen::find`] does after turning the poses to meet each frame's
+    /// outline (`config.slab.align_rounds` rounds, see [`nirf_field::outline_align`]);
+    /// returns the screen and the aligned poses.
+    pub fn find_aligned(
+        spec: &SensorSpec,
+        frames: &[PhaseFrame],
+        poses: &[Pose],
+        config: &ScreenConfig,
+    ) -> Result<(Self, Vec<Pose>)> {
+        check_config(config)?;
+        let (aligned, slab, _) =
+            aligned_poses(spec, frames, poses, &config.slab, config.slab.align_rounds)
+                .map_err(|e| DetectError::NoScreen(e.to_string()))?;
+        Ok((Self::from_slab(slab, spec, &aligned, config)?, aligned))
     }
 
     /// The screen of a slab found before (a trained field's), seen from `poses`.

@@ -9,6 +9,7 @@
 //! Layout:
 //! - [`slab`]: the box around the screen that the field covers, and pixel rays;
 //! - [`model`]: the field (voxel features, reflectance MLPs, per-frame time codes);
+//! - [`outline_align`]: poses turned so that the screen's projection meets its outline;
 //! - [`render`]: rays through the field composited into phase outputs;
 //! - [`training`]: the loss and the optimiser loop;
 //! - [`query`]: the field along any ray, for the detector;
@@ -24,6 +25,7 @@ pub mod density;
 pub mod device;
 pub mod error;
 pub mod model;
+pub mod outline_align;
 pub mod quality;
 pub mod query;
 pub mod render;

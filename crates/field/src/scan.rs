@@ -9,6 +9,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::error::{FieldError, Result};
 use crate::model::{FieldConfig, SurfacePrior};
+use crate::outline_align::aligned_poses;
 use crate::render::{GridPlacement, RayBatch, Sampling};
 use crate::slab::{ScreenSlab, SlabConfig};
 use crate::training::TrainingSet;
@@ -81,7 +82,14 @@ impl ScanData {
             .map(|k| bundle.read_phase_frame(k))
             .collect::<std::result::Result<_, _>>()?;
         let spec = bundle.sensor().clone();
-        let slab = ScreenSlab::estimate(&spec, &phase, &poses, slab_config)?;
+        let (poses, slab) = if slab_config.align_rounds > 0 {
+            let (aligned, slab, _) =
+                aligned_poses(&spec, &phase, &poses, slab_config, slab_config.align_rounds)?;
+            (aligned, slab)
+        } else {
+            let slab = ScreenSlab::estimate(&spec, &phase, &poses, slab_config)?;
+            (poses, slab)
+        };
         let mut frames = Vec::with_capacity(phase.len());
         let mut amps = Vec::new();
         let heldout = heldout_frames(phase.len());

@@ -54,6 +54,10 @@ pub struct SlabConfig {
     /// How far behind it the slab reaches, metres (cameras sit up to a few centimetres behind
     /// a TV panel).
     pub back_m: f64,
+    /// Rounds of turning the tracked poses so that the screen's projection meets each frame's
+    /// outline ([`crate::outline_align`]) before the slab is fitted for good; 0 keeps the
+    /// poses as tracked.
+    pub align_rounds: usize,
 }
 
 impl Default for SlabConfig {
@@ -65,6 +69,7 @@ impl Default for SlabConfig {
             margin_m: 0.01,
             front_m: 0.01,
             back_m: 0.04,
+            align_rounds: 2,
         }
     }
 }

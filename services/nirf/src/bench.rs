@@ -19,6 +19,8 @@ pub enum BenchCommand {
     Codec(crate::bench_codec::BenchCodecArgs),
     /// Jobs claimed and completed per second on PostgreSQL or SQLite.
     Queue(crate::bench_queue::BenchQueueArgs),
+    /// Detection time per scan given a trained field, stage by stage.
+    Detect(crate::bench_detect::BenchDetectArgs),
 }
 
 /// Arguments of `nirf bench simulate`.
@@ -45,6 +47,7 @@ pub struct BenchSimulateArgs {
 pub fn run(cmd: BenchCommand) -> anyhow::Result<()> {
     match cmd {
         BenchCommand::Simulate(args) => bench_simulate(args),
+        BenchCommand::Detect(args) => crate::bench_detect::run(args),
         BenchCommand::Codec(args) => crate::bench_codec::run(args),
         BenchCommand::Queue(args) => crate::bench_queue::run(args),
     }

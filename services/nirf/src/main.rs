@@ -8,12 +8,13 @@
 //! - `eval`: `nirf eval`, the evaluation suite and its table;
 //! - `mesh`: `nirf mesh`, the field's density as glTF;
 //! - `migrate`: `nirf migrate`, the store's schema;
-//! - `bench`, `bench_codec`, `bench_queue`: `nirf bench ...`, benchmarks that print numbers;
+//! - `bench`, `bench_codec`, `bench_queue`, `bench_detect`: `nirf bench ...`, benchmarks that print numbers;
 //! - `logging`: structured logs on stderr;
 //! - `progress`: progress bars for long work.
 
 mod bench;
 mod bench_codec;
+mod bench_detect;
 mod bench_queue;
 mod detect;
 mod eval;

@@ -1,0 +1,121 @@
+//! Poses turned to meet the screen's outline: a frame rendered from an exact pose, read with
+//! a pose a few tenths of a degree off, is brought back onto the screen.
+
+use nalgebra::{UnitQuaternion, Vector3};
+use nirf_field::ScreenSlab;
+use nirf_field::outline_align::align_to_outline;
+use nirf_field::slab::SlabConfig;
+use nirf_tof::{PhaseFrame, Pose, SensorSpec};
+
+/// A 150 x 70 mm dark screen at z = 0 (amplitude 10) on a bright wall (amplitude 400), seen
+/// from `pose`.
+fn frame(spec: &SensorSpec, pose: &Pose) -> PhaseFrame {
+    let mut f = PhaseFrame::zeros(spec.width, spec.height);
+    let iso = pose.isometry();
+    for i in 0..f.p1.len() {
+        let (u, v) = (
+            (i % spec.width as usize) as f64,
+            (i / spec.width as usize) as f64,
+        );
+        let rc = spec.intrinsics.ray_camera(u, v);
+        let d = iso.rotation * Vector3::new(rc[0], rc[1], rc[2]);
+        let o = iso.translation.vector;
+        let p = o + d * (-o.z / d.z);
+        let a = if p.x.abs() <= 0.075 && p.y.abs() <= 0.035 {
+            10.0
+        } else {
+            400.0
+        };
+        f.p1[i] = a;
+        f.amplitude[i] = a;
+    }
+    f
+}
+
+fn centre_pixel(spec: &SensorSpec, pose: &Pose) -> (f64, f64) {
+    let c = pose.world_to_camera(&Vector3::zeros());
+    spec.intrinsics.project([c.x, c.y, c.z]).expect("in front")
+}
+
+#[test]
+fn a_pose_turned_a_few_tenths_of_a_degree_is_brought_back_onto_the_screen() {
+    let spec = SensorSpec::nimbus_3d();
+    let slab = ScreenSlab {
+        local_to_world: Pose::at([0.0, 0.0, 0.0]),
+        min: [-0.085, -0.045, -0.01],
+        max: [0.085, 0.045, 0.04],
+        plane_scatter_m: 0.0,
+        screen_pixels: 0,
+    };
+    let rect = [-0.075, -0.035, 0.075, 0.035];
+    let mut frames = Vec::new();
+    let mut exact = Vec::new();
+    let mut tracked = Vec::new();
+    for (k, x) in [-0.15, 0.0, 0.12].into_iter().enumerate() {
+        let pose = Pose::look_at(
+            Vector3::new(x, 0.02, -0.6),
+            Vector3::new(0.01, -0.005, 0.0),
+            Vector3::y(),
+            0.0,
+        );
+        frames.push(frame(&spec, &pose));
+        // Tracking that is 0.3 degrees off in pan and 0.2 in tilt.
+        let mut iso = pose.isometry();
+        let sign = if k % 2 == 0 { 1.0 } else { -1.0 };
+        iso.rotation *=
+            UnitQuaternion::from_euler_angles(sign * 0.2f64.to_radians(), 0.3f64.to_radians(), 0.0);
+        tracked.push(Pose::from_isometry(&iso));
+        exact.push(pose);
+    }
+    let (aligned, report) = align_to_outline(
+        &spec,
+        &frames,
+        &tracked,
+        &slab,
+        rect,
+        &SlabConfig::default(),
+    );
+    assert_eq!((report.aligned, report.skipped), (3, 0));
+    // 0.3 degrees is about 1.5 pixels: the correction found that much.
+    assert!(report.median_shift_px > 1.0, "{report:?}");
+    for ((a, t), e) in aligned.iter().zip(&tracked).zip(&exact) {
+        let (want, before, after) = (
+            centre_pixel(&spec, e),
+            centre_pixel(&spec, t),
+            centre_pixel(&spec, a),
+        );
+        let miss = |p: (f64, f64)| (p.0 - want.0).hypot(p.1 - want.1);
+        assert!(miss(before) > 1.0, "{before:?} vs {want:?}");
+        // Within the quantisation of a pixel outline's centroid, and a third of the error.
+        assert!(
+            miss(after) < 0.4 && miss(after) < miss(before) / 3.0,
+            "{after:?} vs {want:?}"
+        );
+    }
+}
+
+#[test]
+fn a_frame_without_an_outline_keeps_its_pose() {
+    let spec = SensorSpec::nimbus_3d();
+    let slab = ScreenSlab {
+        local_to_world: Pose::at([0.0, 0.0, 0.0]),
+        min: [-0.085, -0.045, -0.01],
+        max: [0.085, 0.045, 0.04],
+        plane_scatter_m: 0.0,
+        screen_pixels: 0,
+    };
+    let mut bright = PhaseFrame::zeros(spec.width, spec.height);
+    bright.p1.iter_mut().for_each(|x| *x = 400.0);
+    bright.amplitude.iter_mut().for_each(|x| *x = 400.0);
+    let pose = Pose::at([0.0, 0.0, -0.6]);
+    let (aligned, report) = align_to_outline(
+        &spec,
+        &[bright],
+        &[pose],
+        &slab,
+        [-0.075, -0.035, 0.075, 0.035],
+        &SlabConfig::default(),
+    );
+    assert_eq!((report.aligned, report.skipped), (0, 1));
+    assert_eq!(aligned[0], pose);
+}
