@@ -12,7 +12,8 @@
 
 use std::collections::BTreeMap;
 
-use nirf_field::slab::{SlabConfig, screen_mask};
+use nirf_field::outline_align::filled_screen_region;
+use nirf_field::slab::SlabConfig;
 use nirf_tof::{PhaseFrame, Pose, SensorSpec};
 use serde::{Deserialize, Serialize};
 
@@ -159,12 +160,10 @@ pub fn residual_scores(view: &View, width: usize, inside: &[bool], window_px: us
     residual
 }
 
-/// The frame's own screen mask (the dark region around the image centre, see
-/// [`nirf_field::slab::screen_mask`]) with its holes filled; `None` when the frame shows no
-/// outline.
+/// The frame's own screen region (see [`filled_screen_region`]); `None` when the frame shows
+/// no outline.
 fn filled_screen_mask(view: &View, spec: &SensorSpec, config: &CoarseConfig) -> Option<Vec<bool>> {
-    let (w, h) = (spec.width as usize, spec.height as usize);
-    let n = w * h;
+    let n = spec.width as usize * spec.height as usize;
     let frame = PhaseFrame {
         width: spec.width,
         height: spec.height,
@@ -179,46 +178,8 @@ fn filled_screen_mask(view: &View, spec: &SensorSpec, config: &CoarseConfig) -> 
         saturated: vec![false; n],
         valid: view.valid.clone(),
     };
-    let slab = SlabConfig {
-        erode_px: 0,
-        ..config.slab.clone()
-    };
-    let mask = screen_mask(&frame, &slab);
-    if !mask.iter().any(|m| *m) {
-        return None;
-    }
-    // Everything not reachable from the border through non-screen pixels is screen.
-    let mut outside = vec![false; n];
-    let mut queue = std::collections::VecDeque::new();
-    for i in 0..n {
-        let (u, v) = (i % w, i / w);
-        if (u == 0 || v == 0 || u + 1 == w || v + 1 == h) && !mask[i] {
-            outside[i] = true;
-            queue.push_back(i);
-        }
-    }
-    while let Some(i) = queue.pop_front() {
-        let (u, v) = (i % w, i / w);
-        let mut visit = |j: usize| {
-            if !outside[j] && !mask[j] {
-                outside[j] = true;
-                queue.push_back(j);
-            }
-        };
-        if u > 0 {
-            visit(i - 1);
-        }
-        if u + 1 < w {
-            visit(i + 1);
-        }
-        if v > 0 {
-            visit(i - w);
-        }
-        if v + 1 < h {
-            visit(i + w);
-        }
-    }
-    Some(outside.iter().map(|o| !o).collect())
+    let region = filled_screen_region(&frame, &config.slab);
+    region.iter().any(|r| *r).then_some(region)
 }
 
 /// `mask` less every pixel within `by` pixels (4-neighbour steps) of its outside.

@@ -73,7 +73,7 @@ fn the_coarse_stage_puts_a_detection_on_the_hidden_camera_of_a_phone_scan() {
         report.to_str().expect("utf-8"),
     ]);
     assert!(out.status.success(), "{}", text(&out));
-    // The report outlines the suspicious cells in yellow.
+    // The report outlines the detections (here the coarse stage's cells) in red.
     let bytes = std::fs::read(&report).expect("report written");
     let mut reader = png::Decoder::new(std::io::Cursor::new(bytes))
         .read_info()
@@ -81,11 +81,11 @@ fn the_coarse_stage_puts_a_detection_on_the_hidden_camera_of_a_phone_scan() {
     let mut pixels = vec![0u8; reader.output_buffer_size().expect("size")];
     let info = reader.next_frame(&mut pixels).expect("decodes");
     assert_eq!(info.color_type, png::ColorType::Rgb);
-    let yellow = pixels[..info.buffer_size()]
+    let red = pixels[..info.buffer_size()]
         .chunks(3)
-        .filter(|p| p == &[255, 220, 0])
+        .filter(|p| p == &[255, 40, 40])
         .count();
-    assert!(yellow > 50, "{yellow} yellow pixels");
+    assert!(red > 50, "{red} red pixels");
     let found: serde_json::Value = serde_json::from_slice(&out.stdout).expect("JSON");
     assert_eq!(found["format"], "nirf-detections/1");
     let truth: serde_json::Value =
