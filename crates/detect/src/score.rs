@@ -2,12 +2,42 @@
 //! within `max(8 mm, 2% of the screen diagonal)`, each true camera matching at most one
 //! detection, nearest pairs first; rates come with their counts and 95% Wilson intervals.
 //!
+//! Distances are measured on the screen: the offset between a detection and a camera is
+//! taken in the true screen's plane, its component along the screen's normal ignored (up to
+//! [`MAX_NORMAL_OFFSET_M`]). A ToF sensor's absolute range carries an amplitude-related bias
+//! of up to a few centimetres (`tof-physics.md`), so a detection right on the camera can sit
+//! 5 to 10 mm in front of or behind it in depth; `evaluation.md` allows the on-screen
+//! distance where world positions are not comparable, and along the normal they are not.
+//!
 //! Nothing here runs before detection has finished: it takes finished detections and the
 //! truth, never the other way round.
 
 use nalgebra::Vector3;
 use nirf_tof::truth::{Detections, Truth};
 use serde::{Deserialize, Serialize};
+
+/// A detection farther than this from a camera along the screen's normal never matches it
+/// (a reflection off the wall behind, say), metres.
+pub const MAX_NORMAL_OFFSET_M: f64 = 0.05;
+
+/// The unit normal of the truth's screen, from its corners.
+fn screen_normal(truth: &Truth) -> Vector3<f64> {
+    let c = truth.screen.corners_m.map(Vector3::from);
+    let n = (c[1] - c[0]).cross(&(c[3] - c[0]));
+    if n.norm() > 1e-12 {
+        n.normalize()
+    } else {
+        Vector3::z()
+    }
+}
+
+/// The on-screen distance between a detection at `p` and a camera at `c`, or `None` when
+/// they lie farther apart along the normal `n` than [`MAX_NORMAL_OFFSET_M`].
+pub fn on_screen_distance(p: &Vector3<f64>, c: &Vector3<f64>, n: &Vector3<f64>) -> Option<f64> {
+    let d = p - c;
+    let along = d.dot(n);
+    (along.abs() <= MAX_NORMAL_OFFSET_M).then(|| (d - n * along).norm())
+}
 
 /// The match radius for a screen of diagonal `diagonal_m`, metres.
 pub fn match_radius_m(diagonal_m: f64) -> f64 {
@@ -27,14 +57,19 @@ pub struct ScanScore {
     pub false_positives: u32,
 }
 
-/// Scores one scan: greedy nearest-first matching in world coordinates.
+/// Scores one scan: greedy nearest-first matching by on-screen distance.
 pub fn score_scan(detections: &Detections, truth: &Truth) -> ScanScore {
     let radius = match_radius_m(truth.screen_diagonal_m());
+    let normal = screen_normal(truth);
     let mut pairs: Vec<(f64, usize, usize)> = Vec::new();
     for (i, c) in truth.cameras.iter().enumerate() {
         for (j, d) in detections.cameras.iter().enumerate() {
-            let dist = (Vector3::from(c.position_m) - Vector3::from(d.position_m)).norm();
-            if dist <= radius {
+            let dist = on_screen_distance(
+                &Vector3::from(d.position_m),
+                &Vector3::from(c.position_m),
+                &normal,
+            );
+            if let Some(dist) = dist.filter(|&x| x <= radius) {
                 pairs.push((dist, i, j));
             }
         }
@@ -179,6 +214,21 @@ mod tests {
         );
         let none = score_scan(&found(&[]), &truth(&[]));
         assert_eq!(none, ScanScore::default());
+    }
+
+    #[test]
+    fn depth_along_the_normal_is_ignored_up_to_a_bound() {
+        // The test screen's corners are all zero, so its normal falls back to z.
+        let t = truth(&[[0.0, 0.0, 0.0]]);
+        // 9 mm in front of the camera but 2 mm beside it: a match on a phone.
+        let s = score_scan(&found(&[[0.002, 0.0, -0.009]]), &t);
+        assert_eq!(s.matched, 1);
+        // 6 cm behind (the wall): no match however close on the screen.
+        let s = score_scan(&found(&[[0.0, 0.0, 0.06]]), &t);
+        assert_eq!(s.matched, 0);
+        let n = Vector3::new(0.0, 0.0, 1.0);
+        let d = on_screen_distance(&Vector3::new(0.003, 0.004, 0.02), &Vector3::zeros(), &n);
+        assert!((d.expect("within the bound") - 0.005).abs() < 1e-12);
     }
 
     #[test]

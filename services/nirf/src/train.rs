@@ -74,6 +74,10 @@ struct TrainReport {
     bright_share: f64,
     pose_error_mm: Option<f64>,
     pose_error_deg: Option<f64>,
+    /// How consistently the poses place the screen: the median distance, pixels, of each
+    /// frame's misprojection of the true screen centre from the mean misprojection (a
+    /// common shift moves the whole field and harms nothing; the spread blurs it).
+    screen_reprojection_spread_px: Option<f64>,
     checkpoint: String,
 }
 
@@ -276,6 +280,10 @@ pub fn run_train(args: TrainArgs) -> anyhow::Result<()> {
             }
             (1000.0 * dt / n, dr / n)
         });
+    let spread = truth
+        .as_ref()
+        .filter(|t| t.true_poses.len() == data.poses.len())
+        .and_then(|t| reprojection_spread(&data.sensor, &data.poses, t));
     checkpoint::save(&args.out, &field, &meta)
         .with_context(|| format!("writing the checkpoint to {}", args.out.display()))?;
     let report = TrainReport {
@@ -293,6 +301,7 @@ pub fn run_train(args: TrainArgs) -> anyhow::Result<()> {
         bright_share: quality.bright_share,
         pose_error_mm: pose_error.map(|p| p.0),
         pose_error_deg: pose_error.map(|p| p.1),
+        screen_reprojection_spread_px: spread,
         checkpoint: args.out.display().to_string(),
     };
     if args.json {
@@ -311,6 +320,45 @@ pub fn run_train(args: TrainArgs) -> anyhow::Result<()> {
         );
     }
     Ok(())
+}
+
+/// The median, over frames, of how far each frame's misprojection of the true screen centre
+/// lies from the mean misprojection, pixels.
+fn reprojection_spread(
+    spec: &nirf_tof::SensorSpec,
+    poses: &[nirf_tof::Pose],
+    truth: &Truth,
+) -> Option<f64> {
+    let c = truth.screen.corners_m.iter().fold([0.0; 3], |a, p| {
+        [a[0] + p[0] / 4.0, a[1] + p[1] / 4.0, a[2] + p[2] / 4.0]
+    });
+    let centre = nalgebra::Vector3::from(c);
+    let project = |p: &nirf_tof::Pose| {
+        let q = p.world_to_camera(&centre);
+        spec.intrinsics.project([q.x, q.y, q.z])
+    };
+    let d: Vec<(f64, f64)> = poses
+        .iter()
+        .zip(&truth.true_poses)
+        .filter_map(|(p, t)| {
+            let (a, b) = (project(p)?, project(&t.pose)?);
+            Some((a.0 - b.0, a.1 - b.1))
+        })
+        .collect();
+    if d.is_empty() {
+        return None;
+    }
+    let n = d.len() as f64;
+    let mean = (
+        d.iter().map(|x| x.0).sum::<f64>() / n,
+        d.iter().map(|x| x.1).sum::<f64>() / n,
+    );
+    let mut r: Vec<f64> = d
+        .iter()
+        .map(|x| (x.0 - mean.0).hypot(x.1 - mean.1))
+        .collect();
+    r.sort_by(f64::total_cmp);
+    Some(r[r.len() / 2])
 }
 
 /// Arguments of `nirf render`.

@@ -141,10 +141,15 @@ fn detect_both_stages(scan: &str) -> serde_json::Value {
 }
 
 #[test]
-fn both_stages_confirm_the_camera_on_exact_poses_and_raise_nothing_on_a_bare_screen() {
+fn both_stages_confirm_the_camera_on_tracked_poses_and_raise_nothing_on_a_bare_screen() {
     let dir = tempfile::tempdir().expect("tmp");
-    let exact = ["--exact-poses", "--frames", "60"];
-    let scan = simulate_with(dir.path(), "cam", &[&exact[..], &["--seed", "1"]].concat());
+    // Tracked poses, as a phone gives them: the detector aligns them to the screen's outline.
+    let frames = ["--frames", "60"];
+    let scan = simulate_with(
+        dir.path(),
+        "cam",
+        &[&frames[..], &["--seed", "1000"]].concat(),
+    );
     let found = detect_both_stages(&scan);
     let truth: serde_json::Value =
         serde_json::from_slice(&std::fs::read(dir.path().join("cam.truth.json")).expect("truth"))
@@ -166,7 +171,7 @@ fn both_stages_confirm_the_camera_on_exact_poses_and_raise_nothing_on_a_bare_scr
     let bare = simulate_with(
         dir.path(),
         "bare",
-        &[&exact[..], &["--seed", "2", "--cameras", "0"]].concat(),
+        &[&frames[..], &["--seed", "2", "--cameras", "0"]].concat(),
     );
     let found = detect_both_stages(&bare);
     assert_eq!(
@@ -295,4 +300,34 @@ fn eval_quick_writes_a_table_and_one_record_per_scan() {
         "{}",
         text(&out)
     );
+}
+
+#[test]
+fn exact_poses_are_the_truths_poses_and_tracked_ones_are_not() {
+    let dir = tempfile::tempdir().expect("tmp");
+    let poses_of = |name: &str, extra: &[&str]| {
+        let scan = simulate_with(
+            dir.path(),
+            name,
+            &[&["--frames", "3", "--seed", "5"], extra].concat(),
+        );
+        let manifest: serde_json::Value = serde_json::from_slice(
+            &std::fs::read(Path::new(&scan).join("capture.json")).expect("manifest"),
+        )
+        .expect("JSON");
+        let truth: serde_json::Value = serde_json::from_slice(
+            &std::fs::read(dir.path().join(format!("{name}.truth.json"))).expect("truth"),
+        )
+        .expect("JSON");
+        (0..3)
+            .map(|k| {
+                distance(
+                    &manifest["frames"][k]["pose"]["position_m"],
+                    &truth["true_poses"][k]["pose"]["position_m"],
+                )
+            })
+            .fold(0.0, f64::max)
+    };
+    assert!(poses_of("exact", &["--exact-poses"]) < 1e-12);
+    assert!(poses_of("tracked", &[]) > 1e-4);
 }
