@@ -12,6 +12,7 @@
 
 use std::collections::BTreeMap;
 
+use nalgebra::Vector3;
 use nirf_field::outline_align::filled_screen_region;
 use nirf_field::slab::SlabConfig;
 use nirf_tof::{PhaseFrame, Pose, SensorSpec};
@@ -84,6 +85,9 @@ pub struct Reflection {
     pub score: f64,
     /// Pixels in the blob.
     pub area: usize,
+    /// Tangent of the angle between the ray to the blob and the screen's normal: the
+    /// screen point of an oblique view moves most with an error in the plane's depth.
+    pub obliqueness: f64,
 }
 
 /// A cell where reflections kept appearing.
@@ -91,7 +95,7 @@ pub struct Reflection {
 pub struct SuspiciousCell {
     /// The cell.
     pub cell: Cell,
-    /// Median centroid of its reflections, screen coordinates.
+    /// Median centroid of its most frontal reflections, screen coordinates.
     pub uv: [f64; 2],
     /// The time slots in which it appeared, ascending.
     pub slots: Vec<usize>,
@@ -249,7 +253,14 @@ pub fn view_reflections(
             .map(|&i| [(i % width) as f64, (i / width) as f64])
             .collect();
         if let Some(hit) = screen.grid.place_blob(&to_screen, &pixels, blob.centroid) {
+            let rc = spec
+                .intrinsics
+                .ray_camera(blob.centroid[0], blob.centroid[1]);
+            let dir = screen
+                .slab
+                .dir_to_local(&(view.pose.isometry().rotation * Vector3::new(rc[0], rc[1], rc[2])));
             out.push(Reflection {
+                obliqueness: dir.x.hypot(dir.y) / dir.z.abs().max(1e-9),
                 slot: view.slot,
                 cell: hit.cell,
                 uv: hit.uv,
@@ -278,8 +289,13 @@ pub fn superimpose(reflections: &[Reflection], config: &CoarseConfig) -> Vec<Sus
             if slots.len() < config.min_slots {
                 return None;
             }
-            let mut us: Vec<f64> = hits.iter().map(|h| h.uv[0]).collect();
-            let mut vs: Vec<f64> = hits.iter().map(|h| h.uv[1]).collect();
+            // The screen point from the most frontal half of the views (at least 3): an error
+            // in the plane's depth moves an oblique view's point the most.
+            let mut frontal: Vec<&&Reflection> = hits.iter().collect();
+            frontal.sort_by(|a, b| a.obliqueness.total_cmp(&b.obliqueness));
+            frontal.truncate((hits.len() / 2).max(3).min(hits.len()));
+            let mut us: Vec<f64> = frontal.iter().map(|h| h.uv[0]).collect();
+            let mut vs: Vec<f64> = frontal.iter().map(|h| h.uv[1]).collect();
             us.sort_by(f64::total_cmp);
             vs.sort_by(f64::total_cmp);
             let peak_score = hits.iter().map(|h| h.score).fold(0.0, f64::max);

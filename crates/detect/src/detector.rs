@@ -487,21 +487,9 @@ pub fn detect(
     })
 }
 
-/// The detected camera of a confirmed cell: where its agreeing rays put the deep peak.
+/// The detected camera of a confirmed cell, on the screen's plane.
 fn camera_of(v: &CellVerdict, screen: &Screen) -> DetectedCamera {
-    let deep: Vec<f64> = v
-        .rays
-        .iter()
-        .filter(|r| r.camera && r.pattern.camera && v.agreeing_slots.contains(&r.slot))
-        .map(|r| r.pattern.deep_t - r.pattern.surface_t)
-        .collect();
-    // Depth behind the surface along the rays, roughly the depth behind the plane.
-    let depth = if deep.is_empty() {
-        0.0
-    } else {
-        deep.iter().sum::<f64>() / deep.len() as f64
-    };
-    let p = screen.world_of_uv(v.cell.uv, depth.max(0.0));
+    let p = screen.world_of_uv(v.cell.uv, 0.0);
     let slots = v.cell.slots.len() as u32;
     let agreeing = v.agreeing_slots.len() as u32;
     DetectedCamera {
