@@ -48,6 +48,33 @@ fn simulate_with(dir: &Path, name: &str, extra: &[&str]) -> String {
     s
 }
 
+/// The distance between `a` and `b` in the plane of the truth's screen (depth along its
+/// normal left out, as scoring does: ToF range is biased by millimetres).
+fn on_screen(a: &serde_json::Value, b: &serde_json::Value, truth: &serde_json::Value) -> f64 {
+    let v =
+        |p: &serde_json::Value| -> [f64; 3] { [0, 1, 2].map(|k| p[k].as_f64().expect("number")) };
+    let c: Vec<[f64; 3]> = (0..4)
+        .map(|k| v(&truth["screen"]["corners_m"][k]))
+        .collect();
+    let e1 = [c[1][0] - c[0][0], c[1][1] - c[0][1], c[1][2] - c[0][2]];
+    let e2 = [c[3][0] - c[0][0], c[3][1] - c[0][1], c[3][2] - c[0][2]];
+    let n = [
+        e1[1] * e2[2] - e1[2] * e2[1],
+        e1[2] * e2[0] - e1[0] * e2[2],
+        e1[0] * e2[1] - e1[1] * e2[0],
+    ];
+    let norm = (n[0] * n[0] + n[1] * n[1] + n[2] * n[2]).sqrt();
+    let (pa, pb) = (v(a), v(b));
+    let d = [pa[0] - pb[0], pa[1] - pb[1], pa[2] - pb[2]];
+    let along = (d[0] * n[0] + d[1] * n[1] + d[2] * n[2]) / norm;
+    let lateral = (0..3)
+        .map(|k| (d[k] - along * n[k] / norm).powi(2))
+        .sum::<f64>()
+        .sqrt();
+    assert!(along.abs() < 0.05, "{along} m off the screen's plane");
+    lateral
+}
+
 fn distance(a: &serde_json::Value, b: &serde_json::Value) -> f64 {
     (0..3)
         .map(|k| {
@@ -156,11 +183,12 @@ fn both_stages_confirm_the_camera_on_tracked_poses_and_raise_nothing_on_a_bare_s
             .expect("truth JSON");
     let cameras = found["cameras"].as_array().expect("list");
     assert_eq!(cameras.len(), 1, "{found}");
-    let d = distance(
+    let d = on_screen(
         &cameras[0]["position_m"],
         &truth["cameras"][0]["position_m"],
+        &truth,
     );
-    assert!(d < 0.008, "{d} m from the camera: {found}");
+    assert!(d < 0.008, "{d} m from the camera on the screen: {found}");
     let votes = &cameras[0]["votes"];
     let (slots, agreeing) = (
         votes["time_slots"].as_u64().expect("slots"),
