@@ -3,6 +3,8 @@
 
 use std::collections::VecDeque;
 
+use nirf_tof::frame::neighbours4;
+
 /// One connected component.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Blob {
@@ -52,24 +54,11 @@ pub fn connected_components(mask: &[bool], score: &[f32], width: usize) -> Vec<B
         let mut pixels = Vec::new();
         while let Some(i) = queue.pop_front() {
             pixels.push(i);
-            let (u, v) = (i % width, i / width);
-            let mut visit = |j: usize| {
+            for j in neighbours4(i, width, height) {
                 if mask[j] && !seen[j] {
                     seen[j] = true;
                     queue.push_back(j);
                 }
-            };
-            if u > 0 {
-                visit(i - 1);
-            }
-            if u + 1 < width {
-                visit(i + 1);
-            }
-            if v > 0 {
-                visit(i - width);
-            }
-            if v + 1 < height {
-                visit(i + width);
             }
         }
         blobs.push(describe(pixels, score, width));

@@ -12,6 +12,7 @@
 use std::collections::VecDeque;
 
 use nalgebra::{UnitQuaternion, Vector3};
+use nirf_tof::frame::neighbours4;
 use nirf_tof::{PhaseFrame, Pose, SensorSpec};
 use serde::{Deserialize, Serialize};
 
@@ -53,24 +54,11 @@ pub fn filled_screen_region(frame: &PhaseFrame, config: &SlabConfig) -> Vec<bool
         }
     }
     while let Some(i) = queue.pop_front() {
-        let (u, v) = (i % w, i / w);
-        let mut visit = |j: usize| {
+        for j in neighbours4(i, w, h) {
             if !outside[j] && !mask[j] {
                 outside[j] = true;
                 queue.push_back(j);
             }
-        };
-        if u > 0 {
-            visit(i - 1);
-        }
-        if u + 1 < w {
-            visit(i + 1);
-        }
-        if v > 0 {
-            visit(i - w);
-        }
-        if v + 1 < h {
-            visit(i + w);
         }
     }
     outside.iter().map(|o| !o).collect()

@@ -14,6 +14,7 @@
 use std::collections::VecDeque;
 
 use nalgebra::{Isometry3, Matrix3, Point3, Rotation3, Translation3, UnitQuaternion, Vector3};
+use nirf_tof::frame::neighbours4;
 use nirf_tof::phasor::PhaseOutputs;
 use nirf_tof::{PhaseFrame, Pose, SensorSpec};
 use serde::{Deserialize, Serialize};
@@ -174,23 +175,11 @@ pub fn screen_mask(frame: &PhaseFrame, config: &SlabConfig) -> Vec<bool> {
             // The dark region reaches the image's edge: no outline to trust in this frame.
             return vec![false; n];
         }
-        let mut visit = |j: usize| {
+        for j in neighbours4(i, w, h) {
             if !mask[j] && dark(j) {
                 mask[j] = true;
                 queue.push_back(j);
             }
-        };
-        if u > 0 {
-            visit(i - 1);
-        }
-        if u + 1 < w {
-            visit(i + 1);
-        }
-        if v > 0 {
-            visit(i - w);
-        }
-        if v + 1 < h {
-            visit(i + w);
         }
     }
     for _ in 0..config.erode_px {

@@ -32,6 +32,17 @@ fn frame(spec: &SensorSpec, pose: &Pose) -> PhaseFrame {
     f
 }
 
+/// The slab around that screen, in the world frame.
+fn phone_slab() -> ScreenSlab {
+    ScreenSlab {
+        local_to_world: Pose::at([0.0, 0.0, 0.0]),
+        min: [-0.085, -0.045, -0.01],
+        max: [0.085, 0.045, 0.04],
+        plane_scatter_m: 0.0,
+        screen_pixels: 0,
+    }
+}
+
 fn centre_pixel(spec: &SensorSpec, pose: &Pose) -> (f64, f64) {
     let c = pose.world_to_camera(&Vector3::zeros());
     spec.intrinsics.project([c.x, c.y, c.z]).expect("in front")
@@ -40,13 +51,7 @@ fn centre_pixel(spec: &SensorSpec, pose: &Pose) -> (f64, f64) {
 #[test]
 fn a_pose_turned_a_few_tenths_of_a_degree_is_brought_back_onto_the_screen() {
     let spec = SensorSpec::nimbus_3d();
-    let slab = ScreenSlab {
-        local_to_world: Pose::at([0.0, 0.0, 0.0]),
-        min: [-0.085, -0.045, -0.01],
-        max: [0.085, 0.045, 0.04],
-        plane_scatter_m: 0.0,
-        screen_pixels: 0,
-    };
+    let slab = phone_slab();
     let rect = [-0.075, -0.035, 0.075, 0.035];
     let mut frames = Vec::new();
     let mut exact = Vec::new();
@@ -97,13 +102,7 @@ fn a_pose_turned_a_few_tenths_of_a_degree_is_brought_back_onto_the_screen() {
 #[test]
 fn a_frame_without_an_outline_keeps_its_pose() {
     let spec = SensorSpec::nimbus_3d();
-    let slab = ScreenSlab {
-        local_to_world: Pose::at([0.0, 0.0, 0.0]),
-        min: [-0.085, -0.045, -0.01],
-        max: [0.085, 0.045, 0.04],
-        plane_scatter_m: 0.0,
-        screen_pixels: 0,
-    };
+    let slab = phone_slab();
     let mut bright = PhaseFrame::zeros(spec.width, spec.height);
     bright.p1.iter_mut().for_each(|x| *x = 400.0);
     bright.amplitude.iter_mut().for_each(|x| *x = 400.0);

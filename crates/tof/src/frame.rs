@@ -104,6 +104,20 @@ impl TapSamples {
     }
 }
 
+/// The 4-connected neighbours of pixel index `i` (`v * width + u`) in a `width x height`
+/// image: left, right, up, down, those that exist.
+pub fn neighbours4(i: usize, width: usize, height: usize) -> impl Iterator<Item = usize> {
+    let (u, v) = (i % width, i / width);
+    [
+        (u > 0).then(|| i - 1),
+        (u + 1 < width).then(|| i + 1),
+        (v > 0).then(|| i - width),
+        (v + 1 < height).then(|| i + width),
+    ]
+    .into_iter()
+    .flatten()
+}
+
 impl PhaseFrame {
     /// A frame of zeros, every pixel valid.
     pub fn zeros(width: u32, height: u32) -> Self {
@@ -142,5 +156,18 @@ impl PhaseFrame {
                 .distance_m(modulation_hz) as f32
             })
             .collect()
+    }
+}
+
+#[cfg(test)]
+mod neighbour_tests {
+    use super::neighbours4;
+
+    #[test]
+    fn neighbours4_stay_inside_the_image() {
+        let n = |i| neighbours4(i, 4, 3).collect::<Vec<_>>();
+        assert_eq!(n(5), vec![4, 6, 1, 9]);
+        assert_eq!(n(0), vec![1, 4]);
+        assert_eq!(n(11), vec![10, 7]);
     }
 }

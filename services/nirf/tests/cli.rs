@@ -1,23 +1,9 @@
 //! The `nirf` binary as people run it: simulate, inspect, and clear errors for bad input.
 
 use std::path::Path;
-use std::process::{Command, Output};
 
-fn nirf(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_nirf"))
-        .args(args)
-        .env("RUST_LOG", "warn")
-        .output()
-        .expect("nirf runs")
-}
-
-fn text(o: &Output) -> String {
-    format!(
-        "{}{}",
-        String::from_utf8_lossy(&o.stdout),
-        String::from_utf8_lossy(&o.stderr)
-    )
-}
+mod run_nirf;
+use run_nirf::{nirf, text};
 
 fn png_size(path: &Path) -> (u32, u32) {
     let bytes = std::fs::read(path).expect("preview exists");

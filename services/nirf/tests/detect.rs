@@ -2,26 +2,12 @@
 //! simulated phone scan, the baseline runs, and bad input gets errors that name the problem.
 
 use std::path::Path;
-use std::process::{Command, Output};
 
 use nirf_tof::bundle::BundleWriter;
 use nirf_tof::{Encoding, FrameData, PhaseFrame, Pose, SensorSpec};
 
-fn nirf(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_nirf"))
-        .args(args)
-        .env("RUST_LOG", "warn")
-        .output()
-        .expect("nirf runs")
-}
-
-fn text(o: &Output) -> String {
-    format!(
-        "{}{}",
-        String::from_utf8_lossy(&o.stdout),
-        String::from_utf8_lossy(&o.stderr)
-    )
-}
+mod run_nirf;
+use run_nirf::{nirf, text};
 
 fn simulate(dir: &Path, name: &str, seed: &str, cameras: &str, frames: &str) -> String {
     simulate_with(
