@@ -8,9 +8,7 @@ use nirf_field::checkpoint::CheckpointMeta;
 use nirf_field::query::{RayProfile, query_rays};
 use nirf_field::render::RayBatch;
 use nirf_field::scan::{heldout_frames, time_code_frame};
-use nirf_tof::truth::{
-    DETECTIONS_FORMAT, DetectedCamera, DetectedScreen, Detections, GridSize, Votes,
-};
+use nirf_tof::truth::{DetectedCamera, Detections, Votes};
 use nirf_tof::{PhaseFrame, Pose, SensorSpec};
 use serde::{Deserialize, Serialize};
 
@@ -119,6 +117,21 @@ pub struct RayVerdict {
     pub contrast: f64,
     /// Whether it shows the camera.
     pub camera: bool,
+}
+
+impl TrainedField<'_> {
+    /// The field along `rays` (in the slab's frame).
+    pub fn query(&self, rays: &RayBatch) -> Vec<RayProfile> {
+        let layout = &self.meta.layout;
+        query_rays(
+            self.field,
+            &layout.field,
+            &layout.grid,
+            &layout.sampling,
+            rays,
+            self.device,
+        )
+    }
 }
 
 /// The fine stage's verdict on one cell.
@@ -270,15 +283,7 @@ pub fn ray_through(
         &screen.world_of_uv(uv, 0.0),
         code,
     )?;
-    let profile = query_rays(
-        trained.field,
-        &meta.layout.field,
-        &meta.layout.grid,
-        &meta.layout.sampling,
-        &batch,
-        trained.device,
-    )
-    .pop()?;
+    let profile = trained.query(&batch).pop()?;
     Some((profile, surface_t))
 }
 
@@ -322,14 +327,7 @@ fn fine_stage(
     let profiles = if batch.is_empty() {
         Vec::new()
     } else {
-        query_rays(
-            trained.field,
-            &meta.layout.field,
-            &meta.layout.grid,
-            &meta.layout.sampling,
-            &batch,
-            trained.device,
-        )
+        trained.query(&batch)
     };
     let verdicts: Vec<PatternVerdict> = profiles
         .iter()
@@ -469,17 +467,7 @@ pub fn detect(
     let cameras = merge_neighbours(cameras, &screen);
     seconds.fine = clock.elapsed().as_secs_f64() - seconds.screen - seconds.coarse;
     Ok(DetectionRun {
-        detections: Detections {
-            format: DETECTIONS_FORMAT.into(),
-            screen: DetectedScreen {
-                corners_m: screen.corners_world(),
-                grid: GridSize {
-                    rows: screen.grid.rows,
-                    cols: screen.grid.cols,
-                },
-            },
-            cameras,
-        },
+        detections: screen.detections(cameras),
         screen,
         coarse,
         verdicts,

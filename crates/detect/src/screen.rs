@@ -12,6 +12,7 @@
 use nalgebra::Vector3;
 use nirf_field::outline_align::aligned_poses;
 use nirf_field::slab::{ScreenSlab, SlabConfig};
+use nirf_tof::truth::{DETECTIONS_FORMAT, DetectedCamera, DetectedScreen, Detections, GridSize};
 use nirf_tof::{PhaseFrame, Pose, SensorSpec};
 use serde::{Deserialize, Serialize};
 
@@ -191,6 +192,21 @@ impl Screen {
             image[k] = [u, v];
         }
         Homography::from_correspondences(&image, &square).ok()
+    }
+
+    /// A `nirf-detections/1` result on this screen and its grid.
+    pub fn detections(&self, cameras: Vec<DetectedCamera>) -> Detections {
+        Detections {
+            format: DETECTIONS_FORMAT.into(),
+            screen: DetectedScreen {
+                corners_m: self.corners_world(),
+                grid: GridSize {
+                    rows: self.grid.rows,
+                    cols: self.grid.cols,
+                },
+            },
+            cameras,
+        }
     }
 
     /// Where screen coordinates `uv` (at `depth_m` behind the surface) appear in the image of

@@ -13,9 +13,7 @@ use nirf_detect::screen::Screen;
 use nirf_detect::{DetectConfig, Stages, TrainedField, detect};
 use nirf_field::checkpoint;
 use nirf_field::device::inference_device;
-use nirf_tof::truth::{
-    DETECTIONS_FORMAT, DetectedCamera, DetectedScreen, Detections, GridSize, Votes,
-};
+use nirf_tof::truth::{DetectedCamera, Detections, Votes};
 use nirf_tof::{Bundle, PhaseFrame, Pose};
 
 use crate::train::{FitSettings, fit, scan_name};
@@ -133,17 +131,7 @@ pub fn baseline_detections(
             }
         })
         .collect();
-    let detections = Detections {
-        format: DETECTIONS_FORMAT.into(),
-        screen: DetectedScreen {
-            corners_m: screen.corners_world(),
-            grid: GridSize {
-                rows: screen.grid.rows,
-                cols: screen.grid.cols,
-            },
-        },
-        cameras,
-    };
+    let detections = screen.detections(cameras);
     let trace = serde_json::json!({ "screen": screen, "baseline": baseline });
     Ok((detections, trace))
 }
