@@ -3,39 +3,21 @@
 
 use std::path::Path;
 
-use nirf_ingest::IngestConfig;
-use nirf_store::test_support::{TestDatabase, provision_device};
-use nirf_store::{
-    JobQueue, ObjectStoreConfig, ScanRepository, SqlStore, Stage, StoreConfig, TenancyRepository,
-};
+use nirf_ingest::test_support::TestIngest;
+use nirf_store::test_support::provision_device;
+use nirf_store::{JobQueue, ScanRepository, Stage, TenancyRepository};
 use nirf_tests::run_python;
 use nirf_tof::codec;
 use nirf_tof::simulate::{SimulationConfig, Simulator};
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_python_grpc_client_uploads_and_commits_a_scan() {
-    let db = TestDatabase::create("python_ingest")
+    let ingest = TestIngest::start("python_ingest", |c| c.metrics_listen = String::new())
         .await
-        .expect("database");
+        .expect("ingest");
+    let (port, store) = (ingest.port, &ingest.store);
     let dir = tempfile::tempdir().expect("tmp");
-    let config = IngestConfig {
-        listen: "127.0.0.1:0".into(),
-        metrics_listen: String::new(),
-        store: StoreConfig::for_url(db.url.clone()),
-        objects: ObjectStoreConfig {
-            url: dir.path().join("objects").display().to_string(),
-            ..ObjectStoreConfig::default()
-        },
-        ..IngestConfig::default()
-    };
-    let app = nirf_ingest::build(config.clone()).await.expect("build");
-    let port = app.port();
-    let (tx, rx) = tokio::sync::oneshot::channel::<()>();
-    let server = tokio::spawn(app.run_until(async {
-        let _ = rx.await;
-    }));
-    let store = SqlStore::connect(&config.store).await.expect("store");
-    let token = provision_device(&store, "acme")
+    let token = provision_device(store, "acme")
         .await
         .expect("provision")
         .token;
@@ -102,8 +84,5 @@ async fn a_python_grpc_client_uploads_and_commits_a_scan() {
         Some(1)
     );
 
-    let _ = tx.send(());
-    server.await.expect("server task").expect("served");
-    store.close().await;
-    db.drop_database().await.expect("drop");
+    ingest.stop().await.expect("stop");
 }

@@ -276,20 +276,5 @@ pub struct AuditEntry {
     pub hash: String,
 }
 
-/// The digest a device declares when it commits a scan: hex SHA-256 over the frames' hex
-/// checksums in index order, each followed by a newline.
-pub fn scan_digest<'a>(checksums: impl IntoIterator<Item = &'a str>) -> String {
-    use sha2::{Digest, Sha256};
-    let mut h = Sha256::new();
-    for c in checksums {
-        h.update(c.as_bytes());
-        h.update(b"\n");
-    }
-    hex::encode(h.finalize())
-}
-
-/// Hex SHA-256 of a payload, the checksum kept for each frame.
-pub fn payload_checksum(payload: &[u8]) -> String {
-    use sha2::{Digest, Sha256};
-    hex::encode(Sha256::digest(payload))
-}
+/// Frame checksums and the scan digest, as the upload contract defines them.
+pub use nirf_tof::checksum::{payload_checksum, scan_digest};

@@ -1022,6 +1022,45 @@ fn fast_queue() -> QueueConfig {
     }
 }
 
+/// Many devices' uploads of one tenant at once (as ingest serves them): every frame lands and
+/// the audit chain stays whole. With `FOR UPDATE` on the audit head this deadlocked on
+/// PostgreSQL, since each frame's foreign keys take `KEY SHARE` on the tenant first.
+async fn concurrent_frame_writes_of_one_tenant_all_land(store: &SqlStore) {
+    let f = fixture(store, "acme").await;
+    let writers: Vec<_> = (0..6)
+        .map(|w| {
+            let (store, device) = (store.clone(), f.device.clone());
+            tokio::spawn(async move {
+                let (scan, _) = store
+                    .open_scan(
+                        &device,
+                        &NewScan {
+                            idempotency_key: format!("w{w}"),
+                            sensor: sensor(),
+                        },
+                    )
+                    .await
+                    .expect("open");
+                for i in 0..12 {
+                    let payload = format!("w{w}-{i}").into_bytes();
+                    store
+                        .record_frame(&device, &frame(scan.id, i, &payload))
+                        .await
+                        .unwrap_or_else(|e| panic!("writer {w}, frame {i}: {e}"));
+                }
+                scan.id
+            })
+        })
+        .collect();
+    for w in writers {
+        let scan = w.await.expect("writer");
+        let rows = store.frames(&f.device, scan).await.expect("frames");
+        assert_eq!(rows.len(), 12);
+    }
+    let v = store.verify_audit(f.admin.tenant_id).await.expect("verify");
+    assert!(v.is_intact(), "{v:?}");
+}
+
 macro_rules! contract {
     ($($name:ident),* $(,)?) => {
         mod on_sqlite {
@@ -1061,4 +1100,5 @@ contract!(
     queue_depth_counts_each_stage,
     waiting_workers_wake_on_enqueue,
     audit_chain_verifies_and_a_hand_edit_is_found,
+    concurrent_frame_writes_of_one_tenant_all_land,
 );

@@ -10,6 +10,7 @@
 //! - [`frame`]: in-memory frames (raw taps, phase outputs);
 //! - [`pose`]: camera-to-world poses;
 //! - [`codec`]: `nirf-taps/1`, the lossless upload codec for tap frames;
+//! - [`checksum`]: frame checksums and the scan digest of the upload contract;
 //! - [`bundle`]: capture bundles (`nirf-capture/1`) in their three encodings, directory or tar;
 //! - [`truth`]: `nirf-truth/1` and `nirf-detections/1`;
 //! - [`scene`]: panels, translucent regions, hidden cameras, walls, protectors, content;
@@ -20,6 +21,7 @@
 //! - [`seeded_rng`]: the generator behind every random draw.
 
 pub mod bundle;
+pub mod checksum;
 pub mod codec;
 pub mod frame;
 pub mod phasor;

@@ -9,6 +9,7 @@
 //! - [`status`]: the one mapping of errors to gRPC statuses.
 //! - [`metrics`]: counters in Prometheus' text format.
 //! - [`metrics_http`]: `GET /metrics` on its own port.
+//! - `test_support` (feature `test-support`): the real service on port 0 for tests.
 
 pub mod app;
 pub mod config;
@@ -16,6 +17,8 @@ pub mod metrics;
 pub mod metrics_http;
 pub mod service;
 pub mod status;
+#[cfg(feature = "test-support")]
+pub mod test_support;
 
 pub use app::{App, build};
 pub use config::IngestConfig;

@@ -3,51 +3,82 @@
 use anyhow::Context;
 use clap::Parser;
 use nirf_ingest::IngestConfig;
+use nirf_settings::{FlagValue, Layers};
 
-/// Serve `nirf.v1.Ingest` on gRPC.
+/// Serve `nirf.v1.Ingest` on gRPC. Settings come from the defaults, then `--config` (a TOML
+/// file with `[ingest]`, `[store]` and `[objects]` sections), then `NIRF__INGEST__*`,
+/// `NIRF__STORE__*` and `NIRF__OBJECTS__*` variables, then these flags.
 #[derive(Debug, Parser)]
 #[command(name = "nirf-ingest", version, about)]
 struct Args {
-    /// Address to listen on.
-    #[arg(long, env = "NIRF__INGEST__LISTEN", default_value = "0.0.0.0:50051")]
-    listen: String,
-    /// Address of the plain-HTTP `/metrics` endpoint (empty for none).
-    #[arg(
-        long,
-        env = "NIRF__INGEST__METRICS_LISTEN",
-        default_value = "0.0.0.0:9464"
-    )]
-    metrics_listen: String,
+    /// A TOML settings file.
+    #[arg(long)]
+    config: Option<std::path::PathBuf>,
+    /// Address to listen on (`ingest.listen`, default 0.0.0.0:50051).
+    #[arg(long)]
+    listen: Option<String>,
+    /// Address of the plain-HTTP `/metrics` endpoint, empty for none (`ingest.metrics_listen`).
+    #[arg(long)]
+    metrics_listen: Option<String>,
     /// PEM certificate chain: serve TLS (with --tls-key).
-    #[arg(long, env = "NIRF__INGEST__TLS_CERT_PATH")]
+    #[arg(long)]
     tls_cert: Option<std::path::PathBuf>,
     /// PEM private key for --tls-cert.
-    #[arg(long, env = "NIRF__INGEST__TLS_KEY_PATH")]
+    #[arg(long)]
     tls_key: Option<std::path::PathBuf>,
-    /// The database (`postgres://...` or `sqlite://...`).
-    #[arg(
-        long,
-        env = "NIRF__STORE__DATABASE_URL",
-        default_value = "sqlite://nirf-data/nirf.db"
-    )]
-    database_url: String,
-    /// Where frames go (a directory, `s3://bucket/prefix`, `memory://`).
-    #[arg(long, env = "NIRF__OBJECTS__URL", default_value = "nirf-data/objects")]
-    objects_url: String,
+    /// The database, `postgres://...` or `sqlite://...` (`store.database_url`).
+    #[arg(long)]
+    database_url: Option<String>,
+    /// Where frames go: a directory, `s3://bucket/prefix`, `memory://` (`objects.url`).
+    #[arg(long)]
+    objects_url: Option<String>,
+    /// Log as JSON lines.
+    #[arg(long)]
+    log_json: bool,
+}
+
+fn flags(args: &Args) -> Vec<FlagValue> {
+    let mut f = Vec::new();
+    let mut put = |flag: &str, path: &str, v: Option<String>| {
+        if let Some(v) = v {
+            f.push(FlagValue::new(flag, path, v));
+        }
+    };
+    put("--listen", "listen", args.listen.clone());
+    put(
+        "--metrics-listen",
+        "metrics_listen",
+        args.metrics_listen.clone(),
+    );
+    let path = |p: &Option<std::path::PathBuf>| p.as_ref().map(|p| p.display().to_string());
+    put("--tls-cert", "tls_cert_path", path(&args.tls_cert));
+    put("--tls-key", "tls_key_path", path(&args.tls_key));
+    put(
+        "--database-url",
+        "store.database_url",
+        args.database_url.clone(),
+    );
+    put("--objects-url", "objects.url", args.objects_url.clone());
+    f
 }
 
 #[tokio::main]
 async fn main() -> anyhow::Result<()> {
-    tracing_subscriber::fmt()
-        .with_writer(std::io::stderr)
-        .init();
     let args = Args::parse();
-    let mut config = IngestConfig {
-        listen: args.listen,
-        ..IngestConfig::default()
-    };
-    config.store.database_url = args.database_url;
-    config.objects.url = args.objects_url;
+    let filter = tracing_subscriber::EnvFilter::try_from_default_env()
+        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info"));
+    let logs = tracing_subscriber::fmt()
+        .with_env_filter(filter)
+        .with_writer(std::io::stderr);
+    if args.log_json {
+        logs.json().init();
+    } else {
+        logs.init();
+    }
+    let config: IngestConfig =
+        Layers::new(&[("ingest", ""), ("store", "store"), ("objects", "objects")])
+            .load(args.config.as_deref(), std::env::vars(), &flags(&args))
+            .context("loading the ingest settings")?;
     let app = nirf_ingest::build(config).await?;
     tracing::info!(port = app.port(), "serving");
     app.run_until(async {

@@ -5,6 +5,8 @@ use std::sync::{Arc, Mutex};
 use std::time::Instant;
 
 use bytes::Bytes;
+use futures_util::StreamExt;
+use futures_util::stream::FuturesOrdered;
 use nirf_rpc::v1::ingest_server::Ingest;
 use nirf_rpc::v1::{
     CommitScanRequest, CommitScanResponse, FrameChunk, FrameResult, ListFramesRequest,
@@ -22,6 +24,9 @@ use tonic::{Request, Response, Status, Streaming};
 use crate::config::IngestConfig;
 use crate::metrics::IngestMetrics;
 use crate::status::{code_number, codec_status, store_status};
+
+/// Frames of one upload stream checked and stored at once while the next ones arrive.
+const FRAMES_IN_FLIGHT: usize = 4;
 
 /// The service's state, shared by all calls.
 pub struct IngestService {
@@ -139,7 +144,7 @@ impl IngestService {
         scan_id: i64,
         shape: &SensorShape,
         frame: PendingFrame,
-        sha256: &str,
+        sha256: String,
     ) -> FrameResult {
         let (index, size, started) = (frame.index, frame.data.len() as u64, frame.started);
         let outcome = self.store_frame(p, scan_id, shape, frame, sha256).await;
@@ -181,8 +186,8 @@ impl IngestService {
         p: &Principal,
         scan_id: i64,
         shape: &SensorShape,
-        frame: PendingFrame,
-        sha256: &str,
+        mut frame: PendingFrame,
+        sha256: String,
     ) -> Result<bool, Status> {
         let index = frame.index;
         if let Some(status) = frame.refused {
@@ -195,24 +200,32 @@ impl IngestService {
                 frame.declared
             )));
         }
-        let actual = payload_checksum(&frame.data);
-        if !actual.eq_ignore_ascii_case(sha256) {
-            return Err(Status::data_loss(format!(
-                "frame {index}: sha256 is {actual}, the upload declares {sha256}"
-            )));
-        }
-        let limits = CodecLimits::default();
-        let decoded = codec::decode_for_sensor(&frame.data, shape.width, shape.height, &limits)
-            .map_err(|e| {
+        // Checksum and decode (CPU work, about 2 ms a frame) off the async threads.
+        let (width, height, full_scale) = (shape.width, shape.height, shape.full_scale);
+        let data = std::mem::take(&mut frame.data);
+        let (data, actual) = tokio::task::spawn_blocking(move || {
+            let actual = payload_checksum(&data);
+            if !actual.eq_ignore_ascii_case(&sha256) {
+                return Err(Status::data_loss(format!(
+                    "frame {index}: sha256 is {actual}, the upload declares {sha256}"
+                )));
+            }
+            let limits = CodecLimits::default();
+            let decoded = codec::decode_for_sensor(&data, width, height, &limits).map_err(|e| {
                 let s = codec_status(&e);
                 Status::new(s.code(), format!("frame {index}: {}", s.message()))
             })?;
-        if decoded.full_scale != shape.full_scale {
-            return Err(Status::invalid_argument(format!(
-                "frame {index}: full scale {}, the sensor's is {}",
-                decoded.full_scale, shape.full_scale
-            )));
-        }
+            if decoded.full_scale != full_scale {
+                return Err(Status::invalid_argument(format!(
+                    "frame {index}: full scale {}, the sensor's is {full_scale}",
+                    decoded.full_scale
+                )));
+            }
+            Ok((data, actual))
+        })
+        .await
+        .map_err(|e| Status::internal(format!("frame {index}: check task: {e}")))??;
+        frame.data = data;
         let size_bytes = frame.data.len() as i64;
         let key = FrameObjects::frame_key(p.tenant_id, scan_id, i64::from(index));
         // The payload moves into the object store; it is not copied.
@@ -384,25 +397,42 @@ impl Ingest for IngestService {
         let p = self.principal(&req).await?;
         let _permit = self.device_permit(&p)?;
         let mut stream = req.into_inner();
+        let Some(first) = stream.message().await? else {
+            return Ok(Response::new(UploadFramesResponse::default()));
+        };
+        let (scan_id, shape) = self.scan_for_upload(&p, first.scan_id).await?;
         let mut results = Vec::new();
-        let mut scan: Option<(i64, SensorShape)> = None;
+        // Frames are checked and stored while the next ones arrive, a few at a time, and
+        // reported in the order they came.
+        let mut in_flight = FuturesOrdered::new();
         let mut pending: Option<PendingFrame> = None;
-        while let Some(chunk) = stream.message().await? {
-            if scan.is_none() {
-                scan = Some(self.scan_for_upload(&p, chunk.scan_id).await?);
-            }
-            let Some((scan_id, shape)) = scan.as_ref().map(|(id, shape)| (*id, shape)) else {
-                return Err(Status::internal("upload stream lost its scan"));
+        let mut next = Some(first);
+        let outcome: Result<(), Status> = loop {
+            let chunk = match next.take() {
+                Some(c) => c,
+                None => {
+                    tokio::select! {
+                        Some(r) = in_flight.next(), if !in_flight.is_empty() => {
+                            results.push(r);
+                            continue;
+                        }
+                        m = stream.message(), if in_flight.len() < FRAMES_IN_FLIGHT => match m {
+                            Ok(Some(c)) => c,
+                            Ok(None) => break Ok(()),
+                            Err(e) => break Err(e),
+                        },
+                    }
+                }
             };
             if scan_id != chunk.scan_id {
-                return Err(Status::invalid_argument(format!(
+                break Err(Status::invalid_argument(format!(
                     "chunk of scan {} in a stream of scan {scan_id}: one scan per stream",
                     chunk.scan_id
                 )));
             }
             let frame = match pending.as_mut() {
                 Some(f) if f.index != chunk.frame_index => {
-                    return Err(Status::invalid_argument(format!(
+                    break Err(Status::invalid_argument(format!(
                         "chunk of frame {} before the last chunk of frame {}: frames may not interleave",
                         chunk.frame_index, f.index
                     )));
@@ -424,12 +454,14 @@ impl Ingest for IngestService {
             if chunk.last
                 && let Some(done) = pending.take()
             {
-                results.push(
-                    self.finish_frame(&p, scan_id, shape, done, &chunk.sha256)
-                        .await,
-                );
+                in_flight.push_back(self.finish_frame(&p, scan_id, &shape, done, chunk.sha256));
             }
+        };
+        // Frames completed before a broken stream are stored all the same.
+        while let Some(r) = in_flight.next().await {
+            results.push(r);
         }
+        outcome?;
         if let Some(f) = pending {
             return Err(Status::invalid_argument(format!(
                 "the stream ended inside frame {} (no last chunk); frames before it are stored",

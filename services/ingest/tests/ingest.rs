@@ -3,17 +3,15 @@
 
 use std::time::Duration;
 
-use nirf_ingest::IngestConfig;
+use nirf_ingest::test_support::TestIngest;
 use nirf_rpc::v1::ingest_client::IngestClient;
 use nirf_rpc::v1::{
     CommitScanRequest, FrameChunk, ListFramesRequest, OpenScanRequest, ScanStatusRequest,
     SensorInfo, UploadFramesResponse,
 };
 use nirf_store::model::{payload_checksum, scan_digest};
-use nirf_store::test_support::{TestDatabase, provision_device};
-use nirf_store::{
-    FrameObjects, JobQueue, ObjectStoreConfig, SqlStore, Stage, StoreConfig, TenancyRepository,
-};
+use nirf_store::test_support::provision_device;
+use nirf_store::{FrameObjects, JobQueue, ObjectStoreConfig, SqlStore, Stage, TenancyRepository};
 use nirf_tof::codec;
 use nirf_tof::frame::TapFrame;
 use nirf_tof::simulate::{SimulationConfig, Simulator};
@@ -22,16 +20,9 @@ use tonic::{Code, Request};
 
 /// A running ingest over a fresh database, with two tenants' device tokens.
 struct Harness {
-    db: TestDatabase,
-    store: SqlStore,
-    objects_dir: tempfile::TempDir,
-    port: u16,
+    ingest: TestIngest,
     token: String,
     other_token: String,
-    shutdown: Option<tokio::sync::oneshot::Sender<()>>,
-    server: tokio::task::JoinHandle<anyhow::Result<()>>,
-    metrics: std::sync::Arc<nirf_ingest::metrics::IngestMetrics>,
-    metrics_port: u16,
 }
 
 async fn device_token(store: &SqlStore, tenant: &str) -> String {
@@ -43,56 +34,28 @@ async fn device_token(store: &SqlStore, tenant: &str) -> String {
 
 impl Harness {
     async fn start(name: &str) -> Harness {
-        let db = TestDatabase::create(name).await.expect("database");
-        let objects_dir = tempfile::tempdir().expect("tmp");
-        let config = IngestConfig {
-            listen: "127.0.0.1:0".into(),
-            metrics_listen: "127.0.0.1:0".into(),
-            store: StoreConfig::for_url(db.url.clone()),
-            objects: ObjectStoreConfig {
-                url: objects_dir.path().display().to_string(),
-                ..ObjectStoreConfig::default()
-            },
-            ..IngestConfig::default()
-        };
-        let app = nirf_ingest::build(config.clone()).await.expect("build");
-        let port = app.port();
-        let metrics_port = app.metrics_port().expect("metrics served");
-        let metrics = app.metrics();
-        let (tx, rx) = tokio::sync::oneshot::channel::<()>();
-        let server = tokio::spawn(app.run_until(async {
-            let _ = rx.await;
-        }));
-        let store = SqlStore::connect(&config.store).await.expect("store");
-        let token = device_token(&store, "acme").await;
-        let other_token = device_token(&store, "globex").await;
+        let ingest = TestIngest::start(name, |_| {}).await.expect("ingest");
+        let token = device_token(&ingest.store, "acme").await;
+        let other_token = device_token(&ingest.store, "globex").await;
         Harness {
-            db,
-            store,
-            objects_dir,
-            port,
+            ingest,
             token,
             other_token,
-            shutdown: Some(tx),
-            server,
-            metrics,
-            metrics_port,
         }
     }
 
     async fn client(&self) -> IngestClient<Channel> {
-        IngestClient::connect(format!("http://127.0.0.1:{}", self.port))
+        IngestClient::connect(self.ingest.url())
             .await
             .expect("connect")
     }
 
-    async fn stop(mut self) {
-        if let Some(tx) = self.shutdown.take() {
-            let _ = tx.send(());
-        }
-        self.server.await.expect("server task").expect("server ran");
-        self.store.close().await;
-        self.db.drop_database().await.expect("drop");
+    fn metrics_port(&self) -> u16 {
+        self.ingest.metrics_port.expect("metrics served")
+    }
+
+    async fn stop(self) {
+        self.ingest.stop().await.expect("stop");
     }
 }
 
@@ -218,11 +181,17 @@ async fn a_scan_is_uploaded_stored_byte_for_byte_and_queued_once() {
 
     // Byte-identical in the object store, one row each.
     let objects = FrameObjects::open(&ObjectStoreConfig {
-        url: h.objects_dir.path().display().to_string(),
+        url: h.ingest.objects_dir.path().display().to_string(),
         ..ObjectStoreConfig::default()
     })
     .expect("objects");
-    let tenant = h.store.tenant_by_name("acme").await.expect("tenant").id;
+    let tenant = h
+        .ingest
+        .store
+        .tenant_by_name("acme")
+        .await
+        .expect("tenant")
+        .id;
     for (i, p) in payloads.iter().enumerate() {
         let got = objects
             .get(&FrameObjects::frame_key(tenant, scan, i as i64))
@@ -274,7 +243,7 @@ async fn a_scan_is_uploaded_stored_byte_for_byte_and_queued_once() {
     let err = upload(&mut c, &h.token, late).await.expect_err("committed");
     assert_eq!(err.code(), Code::FailedPrecondition);
     assert!(err.message().contains("is committed"), "{}", err.message());
-    let depth = h.store.queue_depth().await.expect("depth");
+    let depth = h.ingest.store.queue_depth().await.expect("depth");
     assert_eq!(
         depth
             .iter()
@@ -291,10 +260,10 @@ async fn a_scan_is_uploaded_stored_byte_for_byte_and_queued_once() {
         (status.state.as_str(), status.frames_stored),
         ("committed", 6)
     );
-    let text = h.metrics.render();
+    let text = h.ingest.metrics.render();
     assert!(text.contains("nirf_ingest_frames_stored_total 6"), "{text}");
     // The same counters over HTTP, as Prometheus scrapes them.
-    let scraped = http_get(h.metrics_port, "/metrics").await;
+    let scraped = http_get(h.metrics_port(), "/metrics").await;
     assert!(scraped.starts_with("HTTP/1.1 200"), "{scraped}");
     assert!(
         scraped.contains("nirf_ingest_frames_stored_total 6"),
@@ -305,7 +274,7 @@ async fn a_scan_is_uploaded_stored_byte_for_byte_and_queued_once() {
         "{scraped}"
     );
     assert!(
-        http_get(h.metrics_port, "/other")
+        http_get(h.metrics_port(), "/other")
             .await
             .starts_with("HTTP/1.1 404")
     );
@@ -390,7 +359,7 @@ async fn a_cut_upload_resumes_with_nothing_lost_or_duplicated() {
     ))
     .await
     .expect("commit");
-    let files = walk(h.objects_dir.path());
+    let files = walk(h.ingest.objects_dir.path());
     assert_eq!(files, 5, "one object per frame");
     h.stop().await;
 }
@@ -556,7 +525,7 @@ async fn bad_calls_and_bad_frames_are_refused_with_their_status() {
         "{}",
         err.message()
     );
-    let text = h.metrics.render();
+    let text = h.ingest.metrics.render();
     assert!(
         text.contains("nirf_ingest_frames_refused_total 4"),
         "{text}"
@@ -566,7 +535,6 @@ async fn bad_calls_and_bad_frames_are_refused_with_their_status() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn with_a_certificate_the_service_speaks_only_tls() {
-    let db = TestDatabase::create("ingest_tls").await.expect("database");
     let dir = tempfile::tempdir().expect("tmp");
     let certified =
         rcgen::generate_simple_self_signed(vec!["localhost".to_string()]).expect("cert");
@@ -574,26 +542,15 @@ async fn with_a_certificate_the_service_speaks_only_tls() {
     let (cert, key) = (dir.path().join("cert.pem"), dir.path().join("key.pem"));
     std::fs::write(&cert, &cert_pem).expect("write cert");
     std::fs::write(&key, certified.signing_key.serialize_pem()).expect("write key");
-    let config = IngestConfig {
-        listen: "127.0.0.1:0".into(),
-        metrics_listen: String::new(),
-        tls_cert_path: Some(cert),
-        tls_key_path: Some(key),
-        store: StoreConfig::for_url(db.url.clone()),
-        objects: ObjectStoreConfig {
-            url: dir.path().join("objects").display().to_string(),
-            ..ObjectStoreConfig::default()
-        },
-        ..IngestConfig::default()
-    };
-    let app = nirf_ingest::build(config.clone()).await.expect("build");
-    let port = app.port();
-    let (tx, rx) = tokio::sync::oneshot::channel::<()>();
-    let server = tokio::spawn(app.run_until(async {
-        let _ = rx.await;
-    }));
-    let store = SqlStore::connect(&config.store).await.expect("store");
-    let token = device_token(&store, "acme").await;
+    let ingest = TestIngest::start("ingest_tls", |c| {
+        c.metrics_listen = String::new();
+        c.tls_cert_path = Some(cert);
+        c.tls_key_path = Some(key);
+    })
+    .await
+    .expect("ingest");
+    let port = ingest.port;
+    let token = device_token(&ingest.store, "acme").await;
 
     let tls = tonic::transport::ClientTlsConfig::new()
         .ca_certificate(tonic::transport::Certificate::from_pem(&cert_pem))
@@ -619,8 +576,5 @@ async fn with_a_certificate_the_service_speaks_only_tls() {
     let refused = tokio::time::timeout(Duration::from_secs(10), plain).await;
     assert!(matches!(refused, Ok(Err(_))), "plaintext was served");
 
-    let _ = tx.send(());
-    server.await.expect("server task").expect("served");
-    store.close().await;
-    db.drop_database().await.expect("drop");
+    ingest.stop().await.expect("stop");
 }

@@ -21,6 +21,8 @@ pub enum BenchCommand {
     Queue(crate::bench_queue::BenchQueueArgs),
     /// Detection time per scan given a trained field, stage by stage.
     Detect(crate::bench_detect::BenchDetectArgs),
+    /// Sustained ingest from concurrent agents, next to a bare tonic server.
+    Ingest(crate::bench_ingest::BenchIngestArgs),
 }
 
 /// Arguments of `nirf bench simulate`.
@@ -50,6 +52,7 @@ pub fn run(cmd: BenchCommand) -> anyhow::Result<()> {
         BenchCommand::Detect(args) => crate::bench_detect::run(args),
         BenchCommand::Codec(args) => crate::bench_codec::run(args),
         BenchCommand::Queue(args) => crate::bench_queue::run(args),
+        BenchCommand::Ingest(args) => crate::bench_ingest::run(args),
     }
 }
 

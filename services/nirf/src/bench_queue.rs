@@ -7,8 +7,7 @@ use clap::Args;
 use nirf_store::queue::StageOutput;
 use nirf_store::sql::redact_url;
 use nirf_store::{
-    Dialect, JobQueue, NewJob, Principal, QueueConfig, SqlStore, Stage, StoreConfig,
-    TenancyRepository,
+    JobQueue, NewJob, Principal, QueueConfig, SqlStore, Stage, StoreConfig, TenancyRepository,
 };
 
 /// Arguments of `nirf bench queue`.
@@ -60,28 +59,9 @@ async fn run_async(args: BenchQueueArgs) -> anyhow::Result<()> {
         args.workers.iter().all(|&w| w > 0),
         "--workers: each count must be at least 1"
     );
-    let tmp = tempfile::tempdir().context("creating a temporary directory")?;
-    let url = args
-        .database_url
-        .clone()
-        .unwrap_or_else(|| format!("sqlite://{}", tmp.path().join("bench.db").display()));
-    let dialect = Dialect::of_url(&url).context("--database-url")?;
-    let (url, scratch) = match dialect {
-        Dialect::Postgres => {
-            let db = format!("nirf_bench_{}", std::process::id());
-            let admin = url.clone();
-            admin_sql(
-                &admin,
-                &format!("DROP DATABASE IF EXISTS {db} WITH (FORCE)"),
-            )
-            .await?;
-            admin_sql(&admin, &format!("CREATE DATABASE {db}")).await?;
-            let mut u = url::Url::parse(&url).context("--database-url")?;
-            u.set_path(&db);
-            (u.to_string(), Some((admin, db)))
-        }
-        Dialect::Sqlite => (url, None),
-    };
+    let scratch =
+        crate::bench_database::ScratchDatabase::open(args.database_url.as_deref()).await?;
+    let (url, dialect) = (scratch.url.clone(), scratch.dialect);
     let max_workers = args.workers.iter().copied().max().unwrap_or(1);
     let config = StoreConfig {
         max_connections: (max_workers + 2) as u32,
@@ -89,13 +69,7 @@ async fn run_async(args: BenchQueueArgs) -> anyhow::Result<()> {
         ..StoreConfig::for_url(url.clone())
     };
     let result = measure(&args, &config).await;
-    if let Some((admin, db)) = scratch {
-        admin_sql(
-            &admin,
-            &format!("DROP DATABASE IF EXISTS {db} WITH (FORCE)"),
-        )
-        .await?;
-    }
+    scratch.close().await?;
     let runs = result?;
     if args.json {
         println!(
@@ -128,18 +102,6 @@ async fn run_async(args: BenchQueueArgs) -> anyhow::Result<()> {
             );
         }
     }
-    Ok(())
-}
-
-async fn admin_sql(url: &str, sql: &str) -> anyhow::Result<()> {
-    use sqlx::Connection;
-    let mut conn = sqlx::PgConnection::connect(url)
-        .await
-        .with_context(|| format!("connecting to {}", redact_url(url)))?;
-    sqlx::raw_sql(sqlx::AssertSqlSafe(sql.to_string()))
-        .execute(&mut conn)
-        .await
-        .with_context(|| format!("running {sql:?}"))?;
     Ok(())
 }
 

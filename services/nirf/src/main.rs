@@ -8,13 +8,18 @@
 //! - `eval`: `nirf eval`, the evaluation suite and its table;
 //! - `mesh`: `nirf mesh`, the field's density as glTF;
 //! - `migrate`: `nirf migrate`, the store's schema;
-//! - `bench`, `bench_codec`, `bench_queue`, `bench_detect`: `nirf bench ...`, benchmarks that print numbers;
+//! - `provision`: `nirf provision-device`, a device and its token;
+//! - `nirf agent`: the edge agent (`nirf_edge_agent::cli`, also the `nirf-agent` binary);
+//! - `bench`, `bench_codec`, `bench_queue`, `bench_detect`, `bench_ingest`: `nirf bench ...`,
+//!   benchmarks that print numbers; `bench_database`: the database they run on;
 //! - `logging`: structured logs on stderr;
 //! - `progress`: progress bars for long work.
 
 mod bench;
 mod bench_codec;
+mod bench_database;
 mod bench_detect;
+mod bench_ingest;
 mod bench_queue;
 mod detect;
 mod eval;
@@ -23,6 +28,7 @@ mod logging;
 mod mesh;
 mod migrate;
 mod progress;
+mod provision;
 mod simulate;
 mod train;
 
@@ -57,6 +63,10 @@ enum Command {
     Mesh(mesh::MeshArgs),
     /// Create or update the store's schema (PostgreSQL or SQLite).
     Migrate(migrate::MigrateArgs),
+    /// Register a device (and its tenant, site and room) and issue it a token.
+    ProvisionDevice(provision::ProvisionArgs),
+    /// Capture a scan and upload it to ingest (spooled, retried, resumed).
+    Agent(nirf_edge_agent::cli::AgentArgs),
     /// Benchmarks that print their numbers.
     #[command(subcommand)]
     Bench(bench::BenchCommand),
@@ -74,6 +84,18 @@ fn main() -> anyhow::Result<()> {
         Command::Render(args) => train::run_render(args),
         Command::Mesh(args) => mesh::run(args),
         Command::Migrate(args) => migrate::run(args),
+        Command::ProvisionDevice(args) => provision::run(args),
+        Command::Agent(args) => agent(args),
         Command::Bench(cmd) => bench::run(cmd),
     }
+}
+
+/// `nirf agent`: the edge agent on its own runtime.
+fn agent(args: nirf_edge_agent::cli::AgentArgs) -> anyhow::Result<()> {
+    tokio::runtime::Builder::new_multi_thread()
+        .enable_all()
+        .build()
+        .map_err(|e| anyhow::anyhow!("starting the async runtime: {e}"))?
+        .block_on(nirf_edge_agent::cli::run(args))
+        .map(|_| ())
 }

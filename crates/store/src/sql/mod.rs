@@ -225,10 +225,14 @@ impl SqlStore {
         .during("begin transaction")
     }
 
-    /// `FOR UPDATE` on Postgres, nothing on SQLite (whose write transactions are serial).
+    /// The row lock of a read-modify-write that changes no key: `FOR NO KEY UPDATE` on
+    /// Postgres, nothing on SQLite (whose write transactions are serial). Not `FOR UPDATE`:
+    /// that conflicts with the `KEY SHARE` locks foreign-key checks take, so two transactions
+    /// that each inserted a row referencing a tenant (a frame, an audit row) and then locked
+    /// the tenant's audit head deadlocked.
     pub(crate) fn for_update(&self) -> &'static str {
         match self.dialect {
-            Dialect::Postgres => " FOR UPDATE",
+            Dialect::Postgres => " FOR NO KEY UPDATE",
             Dialect::Sqlite => "",
         }
     }

@@ -138,6 +138,62 @@ impl SqlStore {
         Ok(id)
     }
 
+    /// The id of a named row of the principal's tenant (under `parent` for rooms), if any.
+    async fn find_named(
+        &self,
+        p: &Principal,
+        what: Named,
+        parent: Option<i64>,
+        name: &str,
+    ) -> StoreResult<Option<i64>> {
+        p.require(Scope::Admin)?;
+        let (table, _, parent_of) = what.describe();
+        let row = match (what, parent_of, parent) {
+            (Named::Room, Some((column, _, _)), Some(parent_id)) => {
+                sqlx::query(sqlx::AssertSqlSafe(format!(
+                    "SELECT id FROM {table} WHERE tenant_id = $1 AND name = $2 AND {column} = $3"
+                )))
+                .bind(p.tenant_id)
+                .bind(name)
+                .bind(parent_id)
+                .fetch_optional(&self.pool)
+                .await
+            }
+            _ => {
+                sqlx::query(sqlx::AssertSqlSafe(format!(
+                    "SELECT id FROM {table} WHERE tenant_id = $1 AND name = $2"
+                )))
+                .bind(p.tenant_id)
+                .bind(name)
+                .fetch_optional(&self.pool)
+                .await
+            }
+        }
+        .during("find row by name")?;
+        row.map(|r| r.try_get("id").during("decode id")).transpose()
+    }
+
+    /// The site `name` of the principal's tenant, if there is one. Needs `tenant:admin`.
+    pub async fn find_site(&self, p: &Principal, name: &str) -> StoreResult<Option<i64>> {
+        self.find_named(p, Named::Site, None, name).await
+    }
+
+    /// The room `name` of a site, if there is one. Needs `tenant:admin`.
+    pub async fn find_room(
+        &self,
+        p: &Principal,
+        site_id: i64,
+        name: &str,
+    ) -> StoreResult<Option<i64>> {
+        self.find_named(p, Named::Room, Some(site_id), name).await
+    }
+
+    /// The device `name` of the principal's tenant (names are unique per tenant), if there is
+    /// one. Needs `tenant:admin`.
+    pub async fn find_device(&self, p: &Principal, name: &str) -> StoreResult<Option<i64>> {
+        self.find_named(p, Named::Device, None, name).await
+    }
+
     /// Checks that a row of `table` with `id` belongs to the tenant.
     pub(crate) async fn owned(
         &self,

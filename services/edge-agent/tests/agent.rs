@@ -1,0 +1,468 @@
+//! The edge agent against the real ingest service (port 0, a fresh PostgreSQL database, a
+//! directory object store): simulated and Nimbus sources, outages, a cut network, refusals.
+
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::Duration;
+
+use futures_util::SinkExt;
+use nirf_edge_agent::source::{CaptureLimits, Source, SourceSpec};
+use nirf_edge_agent::{Agent, AgentConfig, AgentError, DeviceToken, RetryConfig};
+use nirf_ingest::test_support::TestIngest;
+use nirf_store::test_support::{ProvisionedDevice, provision_device};
+use nirf_store::{FrameObjects, JobQueue, ScanRepository, Stage};
+use tokio::net::{TcpListener, TcpStream};
+
+fn config(url: String, token: &str, spool: &std::path::Path) -> AgentConfig {
+    AgentConfig {
+        ingest_url: url,
+        token: DeviceToken::new(token),
+        spool_dir: spool.to_path_buf(),
+        keep_spool: true,
+        chunk_bytes: 64 << 10,
+        frames_per_stream: 4,
+        retry: RetryConfig {
+            initial_backoff_ms: 20,
+            max_backoff_ms: 200,
+            max_attempts: 200,
+        },
+        ..AgentConfig::default()
+    }
+}
+
+async fn sim(frames: u32) -> Source {
+    Source::open(
+        &SourceSpec::parse("sim:axon40").expect("spec"),
+        CaptureLimits {
+            frames: Some(frames),
+            seed: 3,
+        },
+    )
+    .await
+    .expect("sim source")
+}
+
+/// Every frame of a committed scan is stored once, byte for byte what the spool holds, and
+/// one train job is queued.
+async fn check_stored(
+    ingest: &TestIngest,
+    device: &ProvisionedDevice,
+    spool: &std::path::Path,
+    key: &str,
+    scan_id: i64,
+    frames: u32,
+) {
+    let rows = ingest
+        .store
+        .frames(&device.admin, scan_id)
+        .await
+        .expect("frames");
+    assert_eq!(rows.len(), frames as usize, "one row per frame");
+    let objects = FrameObjects::open(&ingest.config.objects).expect("objects");
+    let scan = nirf_edge_agent::spool::SpooledScan::open(&spool.join(key)).expect("spooled");
+    for (i, row) in rows.iter().enumerate() {
+        assert_eq!(row.frame_index, i as i64);
+        let spooled = scan.read_frame(i as u32).expect("spooled frame");
+        let stored = objects.get(&row.object_key).await.expect("object");
+        assert_eq!(
+            &stored[..],
+            &spooled.payload[..],
+            "frame {i} byte-identical"
+        );
+        assert_eq!(row.checksum, spooled.sha256);
+    }
+    let depth = ingest.store.queue_depth().await.expect("depth");
+    let train = depth
+        .iter()
+        .find(|d| d.stage == Stage::Train)
+        .map(|d| d.ready);
+    assert_eq!(train, Some(1), "the train job is queued once");
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_simulated_scan_is_spooled_uploaded_and_committed_once() {
+    let ingest = TestIngest::start("agent_sim", |_| {})
+        .await
+        .expect("ingest");
+    let device = provision_device(&ingest.store, "acme")
+        .await
+        .expect("device");
+    let spool = tempfile::tempdir().expect("spool");
+    let agent = Agent::new(config(ingest.url(), &device.token, spool.path())).expect("agent");
+    let report = agent
+        .capture_and_upload(sim(10).await, "sim:axon40", "room1-sweep1")
+        .await
+        .expect("upload");
+    assert_eq!(report.frames, 10);
+    assert_eq!((report.retries, report.duplicates), (0, 0));
+    assert!(
+        report.raw_bytes as f64 / report.payload_bytes as f64 > 1.5,
+        "frames are compressed: {report:?}"
+    );
+    check_stored(
+        &ingest,
+        &device,
+        spool.path(),
+        "room1-sweep1",
+        report.scan_id,
+        10,
+    )
+    .await;
+    let scan = ingest
+        .store
+        .scan(&device.admin, report.scan_id)
+        .await
+        .expect("scan");
+    assert_eq!(scan.expected_frames, Some(10));
+    assert!(
+        agent.upload_pending().await.expect("pending").is_empty(),
+        "nothing is left in the spool"
+    );
+    ingest.stop().await.expect("stop");
+}
+
+/// A TCP relay in front of ingest whose link can be cut (every connection dropped, new ones
+/// refused) and healed, as a flaky network would.
+struct Relay {
+    port: u16,
+    up: Arc<AtomicBool>,
+    generation: Arc<tokio::sync::watch::Sender<u64>>,
+}
+
+impl Relay {
+    async fn start(upstream: u16) -> Relay {
+        let listener = TcpListener::bind("127.0.0.1:0").await.expect("bind");
+        let port = listener.local_addr().expect("addr").port();
+        let up = Arc::new(AtomicBool::new(true));
+        let generation = Arc::new(tokio::sync::watch::channel(0u64).0);
+        let (u, g) = (up.clone(), generation.clone());
+        tokio::spawn(async move {
+            while let Ok((mut client, _)) = listener.accept().await {
+                if !u.load(Ordering::SeqCst) {
+                    drop(client);
+                    continue;
+                }
+                let mut cut = g.subscribe();
+                tokio::spawn(async move {
+                    let Ok(mut server) = TcpStream::connect(("127.0.0.1", upstream)).await else {
+                        return;
+                    };
+                    tokio::select! {
+                        _ = tokio::io::copy_bidirectional(&mut client, &mut server) => {}
+                        _ = cut.changed() => {}
+                    }
+                });
+            }
+        });
+        Relay {
+            port,
+            up,
+            generation,
+        }
+    }
+
+    fn url(&self) -> String {
+        format!("http://127.0.0.1:{}", self.port)
+    }
+
+    fn cut(&self) {
+        self.up.store(false, Ordering::SeqCst);
+        self.generation.send_modify(|g| *g += 1);
+    }
+
+    fn heal(&self) {
+        self.up.store(true, Ordering::SeqCst);
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_network_cut_mid_upload_resumes_with_nothing_lost_or_duplicated() {
+    let ingest = TestIngest::start("agent_cut", |_| {})
+        .await
+        .expect("ingest");
+    let device = provision_device(&ingest.store, "acme")
+        .await
+        .expect("device");
+    let relay = Relay::start(ingest.port).await;
+    let spool = tempfile::tempdir().expect("spool");
+    let agent =
+        Arc::new(Agent::new(config(relay.url(), &device.token, spool.path())).expect("agent"));
+    let source = sim(24).await;
+    let a = agent.clone();
+    let run =
+        tokio::spawn(async move { a.capture_and_upload(source, "sim:axon40", "cut-1").await });
+    // Cut the link once some frames are stored, in the middle of the upload.
+    let mut progress = agent.progress();
+    loop {
+        progress.changed().await.expect("progress");
+        if progress.borrow().uploaded >= 8 {
+            break;
+        }
+    }
+    relay.cut();
+    tokio::time::sleep(Duration::from_millis(500)).await;
+    relay.heal();
+    let report = run.await.expect("task").expect("upload after the cut");
+    assert_eq!(report.frames, 24);
+    assert!(report.retries >= 1, "the cut was noticed: {report:?}");
+    check_stored(&ingest, &device, spool.path(), "cut-1", report.scan_id, 24).await;
+    ingest.stop().await.expect("stop");
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn an_outage_loses_nothing_and_the_next_run_uploads_the_spool() {
+    let mut ingest = TestIngest::start("agent_outage", |_| {})
+        .await
+        .expect("ingest");
+    let device = provision_device(&ingest.store, "acme")
+        .await
+        .expect("device");
+    ingest.pause().await.expect("outage");
+    let spool = tempfile::tempdir().expect("spool");
+    let mut cfg = config(ingest.url(), &device.token, spool.path());
+    cfg.retry.max_attempts = 3;
+    let agent = Agent::new(cfg.clone()).expect("agent");
+    let err = agent
+        .capture_and_upload(sim(6).await, "sim:axon40", "outage-1")
+        .await
+        .expect_err("ingest is down");
+    let text = err.to_string();
+    assert!(matches!(err, AgentError::GaveUp { .. }), "{text}");
+    assert!(
+        text.contains("outage-1") && text.contains("stays in the spool"),
+        "{text}"
+    );
+    assert!(
+        !text.contains(&device.token),
+        "the token is never printed: {text}"
+    );
+    let kept =
+        nirf_edge_agent::spool::SpooledScan::open(&spool.path().join("outage-1")).expect("kept");
+    assert_eq!(
+        kept.frame_indices().expect("frames"),
+        (0..6).collect::<Vec<_>>()
+    );
+    assert_eq!(kept.manifest().captured_frames, Some(6));
+
+    // Ingest is back; a new agent process on the same spool uploads the scan.
+    ingest.resume().await.expect("back");
+    let again = Agent::new(cfg).expect("agent");
+    let reports = again.upload_pending().await.expect("pending");
+    assert_eq!(reports.len(), 1);
+    assert_eq!(
+        (reports[0].idempotency_key.as_str(), reports[0].frames),
+        ("outage-1", 6)
+    );
+    check_stored(
+        &ingest,
+        &device,
+        spool.path(),
+        "outage-1",
+        reports[0].scan_id,
+        6,
+    )
+    .await;
+    ingest.stop().await.expect("stop");
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn refusals_stop_the_agent_at_once_with_their_reason() {
+    let ingest = TestIngest::start("agent_refused", |_| {})
+        .await
+        .expect("ingest");
+    let spool = tempfile::tempdir().expect("spool");
+    let forged = format!("nirf_{}_{}", "a".repeat(12), "b".repeat(64));
+    let agent = Agent::new(config(ingest.url(), &forged, spool.path())).expect("agent");
+    let started = std::time::Instant::now();
+    let err = agent
+        .capture_and_upload(sim(2).await, "sim:axon40", "bad-token")
+        .await
+        .expect_err("bad token");
+    match &err {
+        AgentError::Refused { call, code, .. } => {
+            assert_eq!((*call, *code), ("OpenScan", tonic::Code::Unauthenticated));
+        }
+        other => panic!("expected a refusal, got {other}"),
+    }
+    assert!(!err.to_string().contains(&"b".repeat(64)), "{err}");
+    assert!(
+        started.elapsed() < Duration::from_secs(30),
+        "a refusal is not retried for minutes"
+    );
+    let bad = Agent::new(AgentConfig {
+        chunk_bytes: 1,
+        ..config(ingest.url(), &forged, spool.path())
+    });
+    assert!(matches!(bad, Err(AgentError::Config(m)) if m.contains("chunk_bytes")));
+    ingest.stop().await.expect("stop");
+}
+
+/// One raw image as a Nimbus 3D sends it: `u16` samples of 4 sequences, the `f32` header
+/// written over the first bytes.
+fn nimbus_message(width: u32, height: u32, k: u32) -> (Vec<u8>, Vec<[u16; 4]>) {
+    let plane = (width * height) as usize;
+    let taps: Vec<[u16; 4]> = (0..plane)
+        .map(|p| std::array::from_fn(|s| ((p * 13 + s * 101 + k as usize * 7) % 4000) as u16))
+        .collect();
+    let mut buf = vec![0u8; 4 * plane * 2];
+    for (p, t) in taps.iter().enumerate() {
+        for (s, v) in t.iter().enumerate() {
+            let o = 2 * (s * plane + p);
+            buf[o..o + 2].copy_from_slice(&v.to_le_bytes());
+        }
+    }
+    let header = [
+        1.0f32,
+        64.0,
+        1.0,
+        width as f32,
+        height as f32,
+        0.0,
+        0.0,
+        4.0,
+        30.0,
+        40.0,
+        0.0,
+        0.0,
+        k as f32,
+        0.0,
+        0.0,
+        0.0,
+    ];
+    for (i, h) in header.iter().enumerate() {
+        buf[4 * i..4 * i + 4].copy_from_slice(&h.to_le_bytes());
+    }
+    (buf, taps)
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_nimbus_stream_is_captured_and_uploaded() {
+    use tokio_tungstenite::tungstenite::Message;
+    let (width, height) = (64u32, 48u32);
+    let images: Vec<(Vec<u8>, Vec<[u16; 4]>)> =
+        (0..7).map(|k| nimbus_message(width, height, k)).collect();
+    // The fake sensor: ws://127.0.0.1:PORT/stream sends its images.
+    let sensor = TcpListener::bind("127.0.0.1:0").await.expect("bind");
+    let sensor_port = sensor.local_addr().expect("addr").port();
+    let sent: Vec<Vec<u8>> = images.iter().map(|(b, _)| b.clone()).collect();
+    let fake = tokio::spawn(async move {
+        let (tcp, _) = sensor.accept().await.expect("accept");
+        let mut ws = tokio_tungstenite::accept_async(tcp)
+            .await
+            .expect("handshake");
+        ws.send(Message::Text("hello".into()))
+            .await
+            .expect("text is skipped");
+        for b in sent {
+            ws.send(Message::Binary(b.into())).await.expect("send");
+        }
+        // A sensor keeps its stream open; this one until the agent goes away.
+        while let Some(Ok(_)) = futures_util::StreamExt::next(&mut ws).await {}
+    });
+
+    let ingest = TestIngest::start("agent_nimbus", |_| {})
+        .await
+        .expect("ingest");
+    let device = provision_device(&ingest.store, "acme")
+        .await
+        .expect("device");
+    let spool = tempfile::tempdir().expect("spool");
+    let agent = Agent::new(config(ingest.url(), &device.token, spool.path())).expect("agent");
+    let spec = SourceSpec::parse(&format!("nimbus:127.0.0.1:{sensor_port}")).expect("spec");
+    let source = Source::open(
+        &spec,
+        CaptureLimits {
+            frames: Some(5),
+            seed: 0,
+        },
+    )
+    .await
+    .expect("connect");
+    let described = source.sensor();
+    assert_eq!((described.width, described.height), (width, height));
+    let report = agent
+        .capture_and_upload(source, &spec.describe(), "nimbus-1")
+        .await
+        .expect("upload");
+    assert_eq!(report.frames, 5);
+    fake.abort();
+
+    let rows = ingest
+        .store
+        .frames(&device.admin, report.scan_id)
+        .await
+        .expect("rows");
+    assert_eq!(rows.len(), 5);
+    let objects = FrameObjects::open(&ingest.config.objects).expect("objects");
+    let covered = 32; // 64 header bytes over the first 32 samples
+    for (k, row) in rows.iter().enumerate() {
+        let payload = objects.get(&row.object_key).await.expect("object");
+        let frame = nirf_tof::codec::decode(&payload, &nirf_tof::codec::CodecLimits::default())
+            .expect("decode");
+        assert_eq!((frame.width, frame.height), (width, height));
+        let expected = &images[k].1;
+        assert_eq!(frame.taps.len(), expected.len());
+        for (p, (got, sent)) in frame.taps.iter().zip(expected).enumerate() {
+            if p < covered {
+                assert_eq!(*got, [4095; 4], "frame {k} pixel {p}: under the header");
+            } else {
+                assert_eq!(got, sent, "frame {k} pixel {p}");
+            }
+        }
+        assert!(row.pose.is_none());
+        if k > 0 {
+            assert!(row.time_s >= rows[k - 1].time_s, "times do not go back");
+        }
+    }
+    check_stored(
+        &ingest,
+        &device,
+        spool.path(),
+        "nimbus-1",
+        report.scan_id,
+        5,
+    )
+    .await;
+    ingest.stop().await.expect("stop");
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_agent_uploads_over_tls_to_a_service_it_trusts() {
+    let dir = tempfile::tempdir().expect("tmp");
+    let certified =
+        rcgen::generate_simple_self_signed(vec!["localhost".to_string()]).expect("cert");
+    let (cert, key) = (dir.path().join("cert.pem"), dir.path().join("key.pem"));
+    std::fs::write(&cert, certified.cert.pem()).expect("write cert");
+    std::fs::write(&key, certified.signing_key.serialize_pem()).expect("write key");
+    let ca = cert.clone();
+    let ingest = TestIngest::start("agent_tls", |c| {
+        c.tls_cert_path = Some(cert);
+        c.tls_key_path = Some(key);
+    })
+    .await
+    .expect("ingest");
+    let device = provision_device(&ingest.store, "acme")
+        .await
+        .expect("device");
+    let spool = dir.path().join("spool");
+    let mut cfg = config(
+        format!("https://localhost:{}", ingest.port),
+        &device.token,
+        &spool,
+    );
+    cfg.ca_cert_path = Some(ca);
+    let agent = Agent::new(cfg.clone()).expect("agent");
+    let report = agent
+        .capture_and_upload(sim(3).await, "sim:axon40", "tls-1")
+        .await
+        .expect("upload over TLS");
+    check_stored(&ingest, &device, &spool, "tls-1", report.scan_id, 3).await;
+    cfg.ca_cert_path = Some(dir.path().join("missing.pem"));
+    let err = Agent::new(cfg)
+        .expect("agent")
+        .capture_and_upload(sim(1).await, "sim:axon40", "tls-2")
+        .await
+        .expect_err("no CA file");
+    assert!(err.to_string().contains("missing.pem"), "{err}");
+    ingest.stop().await.expect("stop");
+}
