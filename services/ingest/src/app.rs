@@ -8,11 +8,17 @@ use anyhow::Context;
 use nirf_rpc::v1::ingest_server::IngestServer;
 use nirf_store::{FrameObjects, SqlStore};
 use tokio::net::TcpListener;
-use tokio_stream::wrappers::TcpListenerStream;
 
 use crate::config::IngestConfig;
 use crate::metrics::IngestMetrics;
 use crate::service::IngestService;
+
+/// HTTP/2 flow-control window of one upload stream: a frame (300 to 800 kB) moves without
+/// waiting on window updates (the default is 64 KiB).
+pub const STREAM_WINDOW_BYTES: u32 = 1 << 20;
+
+/// HTTP/2 flow-control window of one connection.
+pub const CONNECTION_WINDOW_BYTES: u32 = 4 << 20;
 
 /// A built ingest service, bound and ready to serve.
 pub struct App {
@@ -109,7 +115,9 @@ impl App {
             .map(|l| tokio::spawn(crate::metrics_http::serve(l, self.metrics.clone())));
         let ingest =
             IngestServer::new(self.service).max_decoding_message_size(self.max_message_bytes);
-        let mut server = tonic::transport::Server::builder();
+        let mut server = tonic::transport::Server::builder()
+            .initial_stream_window_size(Some(STREAM_WINDOW_BYTES))
+            .initial_connection_window_size(Some(CONNECTION_WINDOW_BYTES));
         if let Some(identity) = self.tls {
             server = server
                 .tls_config(tonic::transport::ServerTlsConfig::new().identity(identity))
@@ -119,7 +127,11 @@ impl App {
             .add_service(health_service)
             .add_service(reflection)
             .add_service(ingest)
-            .serve_with_incoming_shutdown(TcpListenerStream::new(self.listener), shutdown)
+            .serve_with_incoming_shutdown(
+                // Small writes (acknowledgements) go out at once, not after a delayed ACK.
+                tonic::transport::server::TcpIncoming::from(self.listener).with_nodelay(Some(true)),
+                shutdown,
+            )
             .await
             .context("serving gRPC");
         if let Some(task) = metrics_task {

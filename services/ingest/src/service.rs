@@ -28,6 +28,17 @@ use crate::status::{code_number, codec_status, store_status};
 /// Frames of one upload stream checked and stored at once while the next ones arrive.
 const FRAMES_IN_FLIGHT: usize = 4;
 
+/// Devices with no open stream whose entries the stream table keeps before it trims them.
+const IDLE_DEVICES_KEPT: usize = 1024;
+
+/// Drops the entries of devices with no open stream (nobody else holds their semaphore) once
+/// the table has more than `keep`; a device's next stream starts a fresh entry.
+fn trim_idle_devices(map: &mut HashMap<i64, Arc<Semaphore>>, keep: usize) {
+    if map.len() > keep {
+        map.retain(|_, sem| Arc::strong_count(sem) > 1);
+    }
+}
+
 /// The service's state, shared by all calls.
 pub struct IngestService {
     store: SqlStore,
@@ -124,6 +135,7 @@ impl IngestService {
                 .device_streams
                 .lock()
                 .map_err(|_| Status::internal("stream table poisoned"))?;
+            trim_idle_devices(&mut map, IDLE_DEVICES_KEPT);
             map.entry(device_id)
                 .or_insert_with(|| Arc::new(Semaphore::new(self.config.streams_per_device)))
                 .clone()
@@ -525,5 +537,29 @@ impl Ingest for IngestService {
             progress: scan.progress,
             frames_stored: frames.len() as u32,
         }))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_stream_table_forgets_idle_devices_but_not_open_streams() {
+        let mut map: HashMap<i64, Arc<Semaphore>> = HashMap::new();
+        for d in 0..10 {
+            map.insert(d, Arc::new(Semaphore::new(2)));
+        }
+        let open = map[&3].clone().try_acquire_owned().expect("permit");
+        trim_idle_devices(&mut map, 20);
+        assert_eq!(map.len(), 10, "under the limit nothing goes");
+        trim_idle_devices(&mut map, 5);
+        assert_eq!(map.keys().copied().collect::<Vec<_>>(), vec![3]);
+        assert_eq!(
+            map[&3].available_permits(),
+            1,
+            "the open stream still counts"
+        );
+        drop(open);
     }
 }

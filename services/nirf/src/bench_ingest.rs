@@ -146,7 +146,15 @@ async fn agent_load(
     args: (u32, u32, usize),
 ) -> anyhow::Result<Vec<Duration>> {
     let (frames, per_stream, chunk_bytes) = args;
-    let mut client = IngestClient::connect(url).await.context("connecting")?;
+    let channel = tonic::transport::Endpoint::from_shared(url)
+        .context("endpoint")?
+        .tcp_nodelay(true)
+        .initial_stream_window_size(Some(nirf_ingest::app::STREAM_WINDOW_BYTES))
+        .initial_connection_window_size(Some(nirf_ingest::app::CONNECTION_WINDOW_BYTES))
+        .connect()
+        .await
+        .context("connecting")?;
+    let mut client = IngestClient::new(channel);
     let token = token.as_deref();
     let scan_id = client
         .open_scan(authed(
@@ -164,7 +172,8 @@ async fn agent_load(
     let mut start = 0;
     while start < frames {
         let end = (start + per_stream).min(frames);
-        let (tx, rx) = tokio::sync::mpsc::channel::<FrameChunk>(8);
+        // Two chunks queued at most, so "sent" is close to "on the wire".
+        let (tx, rx) = tokio::sync::mpsc::channel::<FrameChunk>(2);
         let p = payloads.clone();
         let producer = tokio::spawn(async move {
             for i in start..end {
@@ -360,12 +369,14 @@ async fn run_async(args: BenchIngestArgs) -> anyhow::Result<()> {
     let (stop_bare, rx) = tokio::sync::oneshot::channel::<()>();
     let bare = tokio::spawn(
         tonic::transport::Server::builder()
+            .initial_stream_window_size(Some(nirf_ingest::app::STREAM_WINDOW_BYTES))
+            .initial_connection_window_size(Some(nirf_ingest::app::CONNECTION_WINDOW_BYTES))
             .add_service(
                 IngestServer::new(BareIngest::default())
                     .max_decoding_message_size(config.max_message_bytes),
             )
             .serve_with_incoming_shutdown(
-                tokio_stream::wrappers::TcpListenerStream::new(bare_listener),
+                tonic::transport::server::TcpIncoming::from(bare_listener).with_nodelay(Some(true)),
                 async {
                     let _ = rx.await;
                 },
