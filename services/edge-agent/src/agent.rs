@@ -175,8 +175,7 @@ impl Agent {
                         done: false,
                     });
                 }
-                let mut w = writer;
-                w.update(|m| m.captured_frames = Some(n))?;
+                // The manifest has one writer, the upload: it records the count.
                 tx.send_replace(CaptureState {
                     captured: n,
                     done: true,
@@ -187,8 +186,13 @@ impl Agent {
         );
         let uploaded = self.upload_scan(&mut scan, rx).await;
         let captured = capture.await.map_err(|e| AgentError::Task(e.to_string()))?;
-        // A capture failure is the first thing to report: the upload stopped because of it.
-        captured?;
+        // A capture failure is the first thing to report: the upload stopped because of it,
+        // and the scan stays in the spool as a capture cut short.
+        let n = captured?;
+        if scan.manifest().captured_frames.is_none() {
+            // The upload gave up before the commit: the spool keeps the whole capture.
+            scan.update(|m| m.captured_frames = Some(n))?;
+        }
         uploaded
     }
 
@@ -298,6 +302,10 @@ impl Agent {
         let mut progressed = false;
         loop {
             let state = *capture.borrow();
+            if state.done && scan.manifest().captured_frames.is_none() {
+                // The capture is whole: a restart from here is not a capture cut short.
+                scan.update(|m| m.captured_frames = Some(state.captured))?;
+            }
             let end = if state.done {
                 state.captured
             } else {
@@ -362,6 +370,9 @@ impl Agent {
         }
         // Everything is stored: check it is what the spool holds, then commit.
         let n = capture.borrow().captured;
+        if scan.manifest().captured_frames.is_none() {
+            scan.update(|m| m.captured_frames = Some(n))?;
+        }
         let mut sums = Vec::with_capacity(n as usize);
         let mut payload_bytes = 0u64;
         for i in 0..n {

@@ -37,6 +37,14 @@ pub enum SpoolError {
         /// The I/O error.
         source: std::io::Error,
     },
+    /// A scan key is already in the spool.
+    #[error("spool {path}: scan key {key:?} was already used here; choose another key")]
+    Exists {
+        /// The key.
+        key: String,
+        /// Its directory.
+        path: String,
+    },
     /// A spool file is damaged.
     #[error("spool {path}: {message}")]
     Corrupt {
@@ -104,7 +112,10 @@ pub struct SpooledScan {
 }
 
 fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), SpoolError> {
-    let tmp = path.with_extension("tmp");
+    static WRITES: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
+    let n = WRITES.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+    // A name of its own per write, so no two writes share a temporary file.
+    let tmp = path.with_extension(format!("tmp-{}-{n}", std::process::id()));
     let mut f = fs::File::create(&tmp).map_err(io(&tmp))?;
     f.write_all(bytes).map_err(io(&tmp))?;
     f.sync_all().map_err(io(&tmp))?;
@@ -135,6 +146,12 @@ impl Spool {
     /// Starts a scan in the spool.
     pub fn create_scan(&self, manifest: SpoolManifest) -> Result<SpooledScan, SpoolError> {
         let dir = self.dir.join(&manifest.idempotency_key);
+        if dir.join("scan.json").exists() {
+            return Err(SpoolError::Exists {
+                key: manifest.idempotency_key,
+                path: dir.display().to_string(),
+            });
+        }
         let frames = dir.join("frames");
         fs::create_dir_all(&frames).map_err(io(&frames))?;
         let scan = SpooledScan { dir, manifest };
@@ -372,6 +389,10 @@ mod tests {
         let dir = tempfile::tempdir().expect("tmp");
         let spool = Spool::open(dir.path()).expect("spool");
         let mut scan = spool.create_scan(manifest("k1")).expect("scan");
+        let again = spool
+            .create_scan(manifest("k1"))
+            .expect_err("a key is used once");
+        assert!(again.to_string().contains("already used"), "{again}");
         scan.write_frame(&frame(0, true)).expect("write");
         scan.write_frame(&frame(1, false)).expect("write");
         assert_eq!(scan.read_frame(0).expect("read"), frame(0, true));

@@ -60,6 +60,13 @@ async fn check_stored(
     assert_eq!(rows.len(), frames as usize, "one row per frame");
     let objects = FrameObjects::open(&ingest.config.objects).expect("objects");
     let scan = nirf_edge_agent::spool::SpooledScan::open(&spool.join(key)).expect("spooled");
+    let m = scan.manifest();
+    assert_eq!(
+        (m.scan_id, m.captured_frames),
+        (Some(scan_id), Some(frames)),
+        "the spool's manifest records the scan, whole: {m:?}"
+    );
+    assert!(m.job_id.is_some(), "and its commit: {m:?}");
     for (i, row) in rows.iter().enumerate() {
         assert_eq!(row.frame_index, i as i64);
         let spooled = scan.read_frame(i as u32).expect("spooled frame");
