@@ -376,19 +376,21 @@ impl Agent {
         let mut sums = Vec::with_capacity(n as usize);
         let mut payload_bytes = 0u64;
         for i in 0..n {
-            let f = scan.read_frame(i)?;
+            // Headers only: payloads were checked when read to be sent, and ingest's checksums
+            // are compared with the recorded ones.
+            let (sha256, size) = scan.frame_checksum(i)?;
             if let Some(server) = stored.get(&i)
-                && *server != f.sha256
+                && *server != sha256
             {
                 return Err(AgentError::Mismatch {
                     key: key.clone(),
                     index: i,
                     server: server.clone(),
-                    spooled: f.sha256,
+                    spooled: sha256,
                 });
             }
-            payload_bytes += f.payload.len() as u64;
-            sums.push(f.sha256);
+            payload_bytes += size;
+            sums.push(sha256);
         }
         let digest = nirf_tof::checksum::scan_digest(sums.iter().map(String::as_str));
         let committed = call!("CommitScan", conn.commit(scan_id, n, digest), progressed);

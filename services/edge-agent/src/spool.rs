@@ -256,59 +256,38 @@ impl SpooledScan {
     pub fn read_frame(&self, index: u32) -> Result<SpooledFrame, SpoolError> {
         let path = self.frame_path(index);
         let b = fs::read(&path).map_err(io(&path))?;
-        let corrupt = |message: String| SpoolError::Corrupt {
-            path: path.display().to_string(),
-            message,
-        };
-        let mut r = Reader { b: &b, at: 0 };
-        let short = || corrupt(format!("truncated at {} bytes", b.len()));
-        if r.take(8).ok_or_else(short)? != FRAME_MAGIC {
-            return Err(corrupt("not a spooled frame (bad magic)".into()));
-        }
-        let got_index = u32::from_le_bytes(r.array().ok_or_else(short)?);
-        if got_index != index {
-            return Err(corrupt(format!(
-                "holds frame {got_index}, expected {index}"
-            )));
-        }
-        let time_s = f64::from_le_bytes(r.array().ok_or_else(short)?);
-        let pose = match r.take(1).ok_or_else(short)?[0] {
-            0 => None,
-            1 => {
-                let mut v = [0f64; 7];
-                for x in &mut v {
-                    *x = f64::from_le_bytes(r.array().ok_or_else(short)?);
-                }
-                Some(Pose {
-                    position_m: [v[0], v[1], v[2]],
-                    orientation_xyzw: [v[3], v[4], v[5], v[6]],
-                })
-            }
-            f => return Err(corrupt(format!("pose flag {f}, expected 0 or 1"))),
-        };
-        let sha256 = String::from_utf8(r.take(64).ok_or_else(short)?.to_vec())
-            .map_err(|_| corrupt("checksum is not text".into()))?;
-        let len = u32::from_le_bytes(r.array().ok_or_else(short)?) as usize;
-        let payload = r.take(len).ok_or_else(short)?.to_vec();
-        if r.at != b.len() {
-            return Err(corrupt(format!(
-                "{} bytes after the payload",
-                b.len() - r.at
-            )));
-        }
+        let corrupt = corrupt_at(&path);
+        let h = parse_header(&b, b.len() as u64, index, &corrupt)?;
+        let payload = b[h.header_len..].to_vec();
         let actual = nirf_tof::checksum::payload_checksum(&payload);
-        if actual != sha256 {
+        if actual != h.sha256 {
             return Err(corrupt(format!(
-                "payload checksum {actual}, the file records {sha256}"
+                "payload checksum {actual}, the file records {}",
+                h.sha256
             )));
         }
         Ok(SpooledFrame {
             index,
-            time_s,
-            pose,
-            sha256,
+            time_s: h.time_s,
+            pose: h.pose,
+            sha256: h.sha256,
             payload,
         })
+    }
+
+    /// A frame's recorded checksum and payload size, from its header alone (the payload is
+    /// not read; [`read_frame`](Self::read_frame) checks it when the frame is sent).
+    pub fn frame_checksum(&self, index: u32) -> Result<(String, u64), SpoolError> {
+        use std::io::Read;
+        let path = self.frame_path(index);
+        let f = fs::File::open(&path).map_err(io(&path))?;
+        let file_len = f.metadata().map_err(io(&path))?.len();
+        let mut head = Vec::with_capacity(MAX_HEADER_BYTES);
+        f.take(MAX_HEADER_BYTES as u64)
+            .read_to_end(&mut head)
+            .map_err(io(&path))?;
+        let h = parse_header(&head, file_len, index, &corrupt_at(&path))?;
+        Ok((h.sha256, file_len - h.header_len as u64))
     }
 
     /// Indices of the frames on disk, ascending.
@@ -334,6 +313,79 @@ impl SpooledScan {
         let dir = self.dir.join("frames");
         fs::remove_dir_all(&dir).map_err(io(&dir))
     }
+}
+
+/// The longest frame header: magic, index, time, pose flag, pose, checksum, length.
+const MAX_HEADER_BYTES: usize = 8 + 4 + 8 + 1 + 7 * 8 + 64 + 4;
+
+/// A frame file's header.
+struct FrameHeader {
+    time_s: f64,
+    pose: Option<Pose>,
+    sha256: String,
+    header_len: usize,
+}
+
+fn corrupt_at(path: &Path) -> impl Fn(String) -> SpoolError + '_ {
+    move |message| SpoolError::Corrupt {
+        path: path.display().to_string(),
+        message,
+    }
+}
+
+/// Parses the header at the start of `b` (a file of `file_len` bytes) and checks that the
+/// payload it declares fills the rest of the file exactly.
+fn parse_header(
+    b: &[u8],
+    file_len: u64,
+    index: u32,
+    corrupt: &dyn Fn(String) -> SpoolError,
+) -> Result<FrameHeader, SpoolError> {
+    let mut r = Reader { b, at: 0 };
+    let short = || corrupt(format!("truncated at {file_len} bytes"));
+    if r.take(8).ok_or_else(short)? != FRAME_MAGIC {
+        return Err(corrupt("not a spooled frame (bad magic)".into()));
+    }
+    let got_index = u32::from_le_bytes(r.array().ok_or_else(short)?);
+    if got_index != index {
+        return Err(corrupt(format!(
+            "holds frame {got_index}, expected {index}"
+        )));
+    }
+    let time_s = f64::from_le_bytes(r.array().ok_or_else(short)?);
+    let pose = match r.take(1).ok_or_else(short)?[0] {
+        0 => None,
+        1 => {
+            let mut v = [0f64; 7];
+            for x in &mut v {
+                *x = f64::from_le_bytes(r.array().ok_or_else(short)?);
+            }
+            Some(Pose {
+                position_m: [v[0], v[1], v[2]],
+                orientation_xyzw: [v[3], v[4], v[5], v[6]],
+            })
+        }
+        f => return Err(corrupt(format!("pose flag {f}, expected 0 or 1"))),
+    };
+    let sha256 = String::from_utf8(r.take(64).ok_or_else(short)?.to_vec())
+        .map_err(|_| corrupt("checksum is not text".into()))?;
+    let len = u64::from(u32::from_le_bytes(r.array().ok_or_else(short)?));
+    let end = r.at as u64 + len;
+    if end > file_len {
+        return Err(short());
+    }
+    if end < file_len {
+        return Err(corrupt(format!(
+            "{} bytes after the payload",
+            file_len - end
+        )));
+    }
+    Ok(FrameHeader {
+        time_s,
+        pose,
+        sha256,
+        header_len: r.at,
+    })
 }
 
 struct Reader<'a> {
@@ -398,6 +450,11 @@ mod tests {
         assert_eq!(scan.read_frame(0).expect("read"), frame(0, true));
         assert_eq!(scan.read_frame(1).expect("read"), frame(1, false));
         assert_eq!(scan.frame_indices().expect("list"), vec![0, 1]);
+        let f0 = frame(0, true);
+        assert_eq!(
+            scan.frame_checksum(0).expect("header"),
+            (f0.sha256.clone(), f0.payload.len() as u64)
+        );
 
         let path = scan.frame_path(1);
         let mut bytes = fs::read(&path).expect("bytes");
@@ -409,6 +466,8 @@ mod tests {
         bytes.truncate(40);
         fs::write(&path, &bytes).expect("truncate");
         let err = scan.read_frame(1).expect_err("truncated");
+        assert!(err.to_string().contains("truncated at 40 bytes"), "{err}");
+        let err = scan.frame_checksum(1).expect_err("truncated header");
         assert!(err.to_string().contains("truncated at 40 bytes"), "{err}");
         let err = scan.read_frame(5).expect_err("missing");
         assert!(err.to_string().contains("00000005.frame"), "{err}");

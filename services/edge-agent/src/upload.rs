@@ -101,14 +101,7 @@ impl IngestConnection {
     ) -> Result<OpenScanResponse, Status> {
         let req = self.authed(OpenScanRequest {
             idempotency_key: key.into(),
-            sensor: Some(SensorInfo {
-                model: sensor.model.clone(),
-                width: sensor.width,
-                height: sensor.height,
-                modulation_hz: sensor.modulation_hz,
-                full_scale: sensor.full_scale,
-                fov_deg: sensor.fov_deg,
-            }),
+            sensor: Some(sensor_info(sensor)),
         })?;
         Ok(self.client.open_scan(req).await?.into_inner())
     }
@@ -142,6 +135,18 @@ impl IngestConnection {
             digest,
         })?;
         Ok(self.client.commit_scan(req).await?.into_inner())
+    }
+}
+
+/// The sensor as the wire carries it.
+pub fn sensor_info(sensor: &SensorDescription) -> SensorInfo {
+    SensorInfo {
+        model: sensor.model.clone(),
+        width: sensor.width,
+        height: sensor.height,
+        modulation_hz: sensor.modulation_hz,
+        full_scale: sensor.full_scale,
+        fov_deg: sensor.fov_deg,
     }
 }
 

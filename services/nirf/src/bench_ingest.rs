@@ -303,15 +303,9 @@ async fn run_async(args: BenchIngestArgs) -> anyhow::Result<()> {
         })
         .collect::<anyhow::Result<_>>()?;
     let payloads = Arc::new(payloads);
-    let described = nirf_edge_agent::source::SensorDescription::of_spec(&spec);
-    let sensor = SensorInfo {
-        model: described.model,
-        width: described.width,
-        height: described.height,
-        modulation_hz: described.modulation_hz,
-        full_scale: described.full_scale,
-        fov_deg: described.fov_deg,
-    };
+    let sensor = nirf_edge_agent::upload::sensor_info(
+        &nirf_edge_agent::source::SensorDescription::of_spec(&spec),
+    );
 
     let scratch =
         crate::bench_database::ScratchDatabase::open(args.database_url.as_deref()).await?;
