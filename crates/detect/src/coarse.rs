@@ -14,6 +14,7 @@ use std::collections::BTreeMap;
 
 use nalgebra::Vector3;
 use nirf_field::outline_align::filled_screen_region;
+use nirf_field::screen_prompt::{MaskSeed, ScreenHint};
 use nirf_field::slab::SlabConfig;
 use nirf_tof::{PhaseFrame, Pose, SensorSpec};
 use serde::{Deserialize, Serialize};
@@ -166,7 +167,12 @@ pub fn residual_scores(view: &View, width: usize, inside: &[bool], window_px: us
 
 /// The frame's own screen region (see [`filled_screen_region`]); `None` when the frame shows
 /// no outline.
-fn filled_screen_mask(view: &View, spec: &SensorSpec, config: &CoarseConfig) -> Option<Vec<bool>> {
+fn filled_screen_mask(
+    view: &View,
+    spec: &SensorSpec,
+    seed: MaskSeed,
+    config: &CoarseConfig,
+) -> Option<Vec<bool>> {
     let n = spec.width as usize * spec.height as usize;
     let frame = PhaseFrame {
         width: spec.width,
@@ -182,7 +188,7 @@ fn filled_screen_mask(view: &View, spec: &SensorSpec, config: &CoarseConfig) -> 
         saturated: vec![false; n],
         valid: view.valid.clone(),
     };
-    let region = filled_screen_region(&frame, &config.slab);
+    let region = filled_screen_region(&frame, seed, &config.slab);
     region.iter().any(|r| *r).then_some(region)
 }
 
@@ -209,11 +215,13 @@ fn erode(mask: &[bool], width: usize, by: usize) -> Vec<bool> {
     out
 }
 
-/// Finds the reflections of one view that fit a cell of the screen's grid.
+/// Finds the reflections of one view that fit a cell of the screen's grid; `hint` says where
+/// the view's own dark screen region is sought (the operator's prompt, or the image centre).
 pub fn view_reflections(
     view: &View,
     spec: &SensorSpec,
     screen: &Screen,
+    hint: &ScreenHint,
     config: &CoarseConfig,
 ) -> Option<Vec<Reflection>> {
     let to_screen = screen.image_to_screen(spec, &view.pose)?;
@@ -230,7 +238,7 @@ pub fn view_reflections(
     // Where the data agree: the dark region the frame shows (its holes filled, so that the
     // highlight and the camera stay in). A pose a few millimetres off would otherwise put the
     // panel's edge inside the projected outline.
-    let seen = filled_screen_mask(view, spec, config);
+    let seen = filled_screen_mask(view, spec, hint.seed_for(spec, &view.pose), config);
     let on_screen: Vec<bool> = match seen {
         Some(seen) => on_screen.iter().zip(&seen).map(|(a, b)| *a && *b).collect(),
         None => on_screen,
@@ -321,11 +329,12 @@ pub fn coarse_stage(
     views: &[View],
     spec: &SensorSpec,
     screen: &Screen,
+    hint: &ScreenHint,
     config: &CoarseConfig,
 ) -> CoarseResult {
     let mut result = CoarseResult::default();
     for view in views {
-        match view_reflections(view, spec, screen, config) {
+        match view_reflections(view, spec, screen, hint, config) {
             Some(found) => result.reflections.extend(found),
             None => result.skipped_views += 1,
         }

@@ -8,6 +8,7 @@ use nirf_field::checkpoint::CheckpointMeta;
 use nirf_field::query::{RayProfile, query_rays};
 use nirf_field::render::RayBatch;
 use nirf_field::scan::{heldout_frames, time_code_frame};
+use nirf_field::screen_prompt::ScreenHint;
 use nirf_tof::truth::{DetectedCamera, Detections, Votes};
 use nirf_tof::{PhaseFrame, Pose, SensorSpec};
 use serde::{Deserialize, Serialize};
@@ -422,7 +423,12 @@ pub fn detect(
     seconds.screen = clock.elapsed().as_secs_f64();
     let coarse = if config.stages.s1 {
         let views = frame_views(frames, &poses);
-        coarse_stage(&views, spec, &screen, &config.coarse)
+        let hint = ScreenHint::resolve(config.screen.slab.prompt.as_ref(), spec, frames, &poses)
+            .map_err(|e| DetectError::Invalid {
+                field: "screen.slab.prompt".into(),
+                reason: e.to_string(),
+            })?;
+        coarse_stage(&views, spec, &screen, &hint, &config.coarse)
     } else {
         CoarseResult {
             suspicious: all_cells(&screen, frames.len()),

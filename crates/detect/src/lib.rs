@@ -16,6 +16,8 @@
 //! - [`fine`]: the fine stage's pattern test on ray profiles;
 //! - [`detector`]: both stages, the votes, and the `nirf-detections/1` result;
 //! - [`report`]: the PNG report of a run;
+//! - [`chart`]: the evaluation's PNG bar charts;
+//! - `canvas`: lines, boxes and a 5 x 7 font for the report and the charts;
 //! - [`score`]: detections matched against the truth, rates with Wilson intervals;
 //! - [`evaluation`]: the suite's rows and the summary table;
 //! - [`baseline`]: LAPD's combined filter;
@@ -23,6 +25,8 @@
 
 pub mod baseline;
 pub mod blob;
+mod canvas;
+pub mod chart;
 pub mod coarse;
 pub mod detector;
 pub mod error;

@@ -11,6 +11,7 @@ use nirf_field::query::RayProfile;
 use nirf_tof::preview::{RgbImage, amplitude_preview, sequential};
 use nirf_tof::{PhaseFrame, Pose, SensorSpec};
 
+use crate::canvas::Canvas;
 use crate::detector::DetectionRun;
 use crate::fine::return_profile;
 use crate::grid::Cell;
@@ -21,84 +22,6 @@ const RED: [u8; 3] = [255, 40, 40];
 const WHITE: [u8; 3] = [235, 235, 235];
 const BLUE: [u8; 3] = [70, 150, 255];
 const ORANGE: [u8; 3] = [255, 150, 40];
-
-/// 3 x 5 glyphs for digits and `%`, one row per byte (bit 2 is the left column).
-const GLYPHS: [(char, [u8; 5]); 11] = [
-    ('0', [7, 5, 5, 5, 7]),
-    ('1', [2, 6, 2, 2, 7]),
-    ('2', [7, 1, 7, 4, 7]),
-    ('3', [7, 1, 7, 1, 7]),
-    ('4', [5, 5, 7, 1, 1]),
-    ('5', [7, 4, 7, 1, 7]),
-    ('6', [7, 4, 7, 5, 7]),
-    ('7', [7, 1, 1, 1, 1]),
-    ('8', [7, 5, 7, 5, 7]),
-    ('9', [7, 5, 7, 1, 7]),
-    ('%', [5, 1, 2, 4, 5]),
-];
-
-/// A canvas over an [`RgbImage`].
-struct Canvas(RgbImage);
-
-impl Canvas {
-    fn blank(width: u32, height: u32) -> Self {
-        Self(RgbImage {
-            width,
-            height,
-            data: vec![16; (width * height * 3) as usize],
-        })
-    }
-
-    fn put(&mut self, x: i64, y: i64, c: [u8; 3]) {
-        if x >= 0 && y >= 0 && x < i64::from(self.0.width) && y < i64::from(self.0.height) {
-            let i = ((y as u32 * self.0.width + x as u32) * 3) as usize;
-            self.0.data[i..i + 3].copy_from_slice(&c);
-        }
-    }
-
-    fn line(&mut self, a: [f64; 2], b: [f64; 2], c: [u8; 3]) {
-        let steps = ((b[0] - a[0]).abs().max((b[1] - a[1]).abs()).ceil() as i64).clamp(1, 4000);
-        for s in 0..=steps {
-            let t = s as f64 / steps as f64;
-            self.put(
-                (a[0] + (b[0] - a[0]) * t).round() as i64,
-                (a[1] + (b[1] - a[1]) * t).round() as i64,
-                c,
-            );
-        }
-    }
-
-    fn polygon(&mut self, points: &[[f64; 2]], c: [u8; 3]) {
-        for k in 0..points.len() {
-            self.line(points[k], points[(k + 1) % points.len()], c);
-        }
-    }
-
-    fn fill(&mut self, x0: i64, y0: i64, w: i64, h: i64, c: [u8; 3]) {
-        for y in y0..y0 + h {
-            for x in x0..x0 + w {
-                self.put(x, y, c);
-            }
-        }
-    }
-
-    /// Digits and `%` at `scale` pixels per glyph dot.
-    fn text(&mut self, x: i64, y: i64, text: &str, scale: i64, c: [u8; 3]) {
-        let mut cx = x;
-        for ch in text.chars() {
-            if let Some((_, rows)) = GLYPHS.iter().find(|g| g.0 == ch) {
-                for (r, bits) in rows.iter().enumerate() {
-                    for col in 0..3 {
-                        if bits & (4 >> col) != 0 {
-                            self.fill(cx + col * scale, y + r as i64 * scale, scale, scale, c);
-                        }
-                    }
-                }
-            }
-            cx += 4 * scale;
-        }
-    }
-}
 
 /// What the report shows besides the run.
 pub struct ReportInputs<'a> {
@@ -218,7 +141,7 @@ fn screen_view(run: &DetectionRun, inputs: &ReportInputs<'_>) -> RgbImage {
             let top = q.iter().map(|p| p[1]).fold(f64::INFINITY, f64::min);
             let left = q.iter().map(|p| p[0]).fold(f64::INFINITY, f64::min);
             let label = format!("{:.0}%", 100.0 * confidence);
-            canvas.text(left as i64, top as i64 - 14, &label, 2, RED);
+            canvas.text(left as i64, top as i64 - 16, &label, 2, RED);
         }
     }
     canvas.0

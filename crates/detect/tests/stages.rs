@@ -9,6 +9,7 @@ use nirf_detect::detector::Stages;
 use nirf_detect::grid::ReflectionGrid;
 use nirf_detect::screen::Screen;
 use nirf_field::ScreenSlab;
+use nirf_field::screen_prompt::ScreenHint;
 use nirf_tof::phasor::{PhaseOutputs, phase_from_distance};
 use nirf_tof::{PhaseFrame, Pose, SensorSpec};
 
@@ -126,7 +127,13 @@ fn the_coarse_stage_marks_the_cell_of_a_blob_that_stays_put_and_not_ones_that_mo
             view(k, pose, &spec, &screen, &spots)
         })
         .collect();
-    let result = coarse_stage(&views, &spec, &screen, &CoarseConfig::default());
+    let result = coarse_stage(
+        &views,
+        &spec,
+        &screen,
+        &ScreenHint::Centre,
+        &CoarseConfig::default(),
+    );
     assert_eq!(result.skipped_views, 0);
     assert_eq!(result.suspicious.len(), 1, "{:?}", result.suspicious);
     let cell = &result.suspicious[0];
@@ -169,7 +176,13 @@ fn a_screen_blob_too_big_for_a_cell_is_never_a_reflection() {
             v.p1[i] += 400.0;
         }
     }
-    let result = coarse_stage(&[v], &spec, &screen, &CoarseConfig::default());
+    let result = coarse_stage(
+        &[v],
+        &spec,
+        &screen,
+        &ScreenHint::Centre,
+        &CoarseConfig::default(),
+    );
     assert!(result.reflections.is_empty(), "{:?}", result.reflections);
 }
 

@@ -8,6 +8,7 @@
 //!
 //! Layout:
 //! - [`slab`]: the box around the screen that the field covers, and pixel rays;
+//! - [`screen_prompt`]: an operator's point or corners marking the screen, placed in the world;
 //! - [`model`]: the field (voxel features, reflectance MLPs, per-frame time codes);
 //! - [`outline_align`]: poses turned so that the screen's projection meets its outline;
 //! - [`render`]: rays through the field composited into phase outputs;
@@ -30,6 +31,7 @@ pub mod quality;
 pub mod query;
 pub mod render;
 pub mod scan;
+pub mod screen_prompt;
 pub mod slab;
 pub mod training;
 

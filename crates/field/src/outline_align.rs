@@ -16,6 +16,7 @@ use nirf_tof::frame::neighbours4;
 use nirf_tof::{PhaseFrame, Pose, SensorSpec};
 use serde::{Deserialize, Serialize};
 
+use crate::screen_prompt::{MaskSeed, ScreenHint};
 use crate::slab::{ScreenSlab, SlabConfig, screen_mask};
 
 /// What the alignment did.
@@ -29,13 +30,22 @@ pub struct AlignReport {
     pub median_shift_px: f64,
 }
 
-/// The frame's screen region: the dark region around the centre, holes filled. Empty when
-/// none is found.
-pub fn filled_screen_region(frame: &PhaseFrame, config: &SlabConfig) -> Vec<bool> {
+/// The frame's screen region as the data show it: the dark region around the seed, holes
+/// filled. A corner prompt's polygon is the operator's, not the data's outline: its
+/// centroid seeds the dark region instead. Empty when none is found.
+pub fn filled_screen_region(frame: &PhaseFrame, seed: MaskSeed, config: &SlabConfig) -> Vec<bool> {
     let (w, h) = (frame.width as usize, frame.height as usize);
     let n = w * h;
+    let seed = match seed {
+        MaskSeed::Polygon(q) => MaskSeed::Pixel([
+            q.iter().map(|c| c[0]).sum::<f64>() / 4.0,
+            q.iter().map(|c| c[1]).sum::<f64>() / 4.0,
+        ]),
+        other => other,
+    };
     let mask = screen_mask(
         frame,
+        seed,
         &SlabConfig {
             erode_px: 0,
             ..config.clone()
@@ -140,14 +150,15 @@ pub fn align_to_outline(
     poses: &[Pose],
     slab: &ScreenSlab,
     rect: [f64; 4],
+    seeds: &[MaskSeed],
     config: &SlabConfig,
 ) -> (Vec<Pose>, AlignReport) {
     let w = spec.width as usize;
     let mut report = AlignReport::default();
     let mut shifts = Vec::new();
     let mut out = Vec::with_capacity(poses.len());
-    for (frame, pose) in frames.iter().zip(poses) {
-        let region = filled_screen_region(frame, config);
+    for ((frame, pose), seed) in frames.iter().zip(poses).zip(seeds) {
+        let region = filled_screen_region(frame, *seed, config);
         let count = region.iter().filter(|r| **r).count();
         if count < 50 {
             report.skipped += 1;
@@ -199,6 +210,10 @@ pub fn aligned_poses(
 ) -> crate::Result<(Vec<Pose>, ScreenSlab, AlignReport)> {
     let mut current = poses.to_vec();
     let mut report = AlignReport::default();
+    // Each frame's region is sought where the prompt lands by the tracked pose: a pose off
+    // by a pixel or two still seeds inside the same dark region.
+    let seeds =
+        ScreenHint::resolve(config.prompt.as_ref(), spec, frames, poses)?.seeds(spec, poses);
     for _ in 0..rounds {
         let slab = ScreenSlab::estimate(spec, frames, &current, config)?;
         let m = config.margin_m;
@@ -208,7 +223,7 @@ pub fn aligned_poses(
             slab.max[0] - m,
             slab.max[1] - m,
         ];
-        (current, report) = align_to_outline(spec, frames, poses, &slab, rect, config);
+        (current, report) = align_to_outline(spec, frames, poses, &slab, rect, &seeds, config);
     }
     let slab = ScreenSlab::estimate(spec, frames, &current, config)?;
     Ok((current, slab, report))

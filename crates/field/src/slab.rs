@@ -20,6 +20,7 @@ use nirf_tof::{PhaseFrame, Pose, SensorSpec};
 use serde::{Deserialize, Serialize};
 
 use crate::error::{FieldError, Result};
+use crate::screen_prompt::{MaskSeed, ScreenHint, ScreenPrompt, inside_convex};
 
 /// A box around the screen, in the slab's local frame.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -59,6 +60,10 @@ pub struct SlabConfig {
     /// outline ([`crate::outline_align`]) before the slab is fitted for good; 0 keeps the
     /// poses as tracked.
     pub align_rounds: usize,
+    /// The operator's prompt for where the screen is ([`ScreenPrompt`]); without one the
+    /// screen is the dark region at each image's centre.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub prompt: Option<ScreenPrompt>,
 }
 
 impl Default for SlabConfig {
@@ -71,6 +76,7 @@ impl Default for SlabConfig {
             front_m: 0.01,
             back_m: 0.04,
             align_rounds: 2,
+            prompt: None,
         }
     }
 }
@@ -121,11 +127,17 @@ pub fn pixel_ray(spec: &SensorSpec, pose: &Pose, u: f64, v: f64) -> (Vector3<f64
     (iso.translation.vector, d)
 }
 
-/// The screen's mask in one frame: the dark region around the image centre, flood-filled over
-/// pixels darker than the geometric mean of the centre's and the border's amplitude (and at
-/// most `max_over_centre` times the centre's), then eroded. Empty when the border is not
-/// brighter than the centre, or the region reaches the image's edge (no outline to find).
-pub fn screen_mask(frame: &PhaseFrame, config: &SlabConfig) -> Vec<bool> {
+/// The screen's mask in one frame, from `seed`:
+/// - [`MaskSeed::Centre`] and [`MaskSeed::Pixel`]: the dark region around the image centre or
+///   the pixel, flood-filled over pixels darker than the geometric mean of the seed window's
+///   and the border's amplitude (and at most `max_over_centre` times the seed window's), then
+///   eroded. Empty when the border is not brighter than the seed window, or the region
+///   reaches the image's edge (no outline to find).
+/// - [`MaskSeed::Polygon`] (a corner prompt): the valid pixels inside the quadrilateral at
+///   most 1.3 times as bright as its median, eroded by a pixel; the operator's corners stand
+///   for the outline, so a wall as dark as the panel does not matter.
+/// - [`MaskSeed::Outside`]: an empty mask.
+pub fn screen_mask(frame: &PhaseFrame, seed: MaskSeed, config: &SlabConfig) -> Vec<bool> {
     let (w, h) = (frame.width as usize, frame.height as usize);
     let n = w * h;
     let median = |mut v: Vec<f32>| -> f32 {
@@ -135,8 +147,16 @@ pub fn screen_mask(frame: &PhaseFrame, config: &SlabConfig) -> Vec<bool> {
         v.sort_by(f32::total_cmp);
         v[v.len() / 2]
     };
+    let (cu, cv) = match seed {
+        MaskSeed::Centre => (w / 2, h / 2),
+        MaskSeed::Pixel([u, v]) => (
+            (u.round().max(0.0) as usize).min(w.saturating_sub(1)),
+            (v.round().max(0.0) as usize).min(h.saturating_sub(1)),
+        ),
+        MaskSeed::Polygon(quad) => return polygon_mask(frame, &quad),
+        MaskSeed::Outside => return vec![false; n],
+    };
     let r = config.centre_window_px as usize;
-    let (cu, cv) = (w / 2, h / 2);
     let mut centre = Vec::new();
     for v in cv.saturating_sub(r)..(cv + r + 1).min(h) {
         for u in cu.saturating_sub(r)..(cu + r + 1).min(w) {
@@ -182,9 +202,47 @@ pub fn screen_mask(frame: &PhaseFrame, config: &SlabConfig) -> Vec<bool> {
             }
         }
     }
-    for _ in 0..config.erode_px {
-        let prev = mask.clone();
-        for i in 0..n {
+    erode_mask(&mut mask, w, h, config.erode_px);
+    mask
+}
+
+/// Inside a corner prompt, pixels brighter than this many times the median are left out:
+/// a wall as dark as the panel is often a specular one (steel, glass) whose highlight
+/// crosses the panel, and those pixels read farther (the amplitude-related depth error).
+/// Measured on simulated steel and glass walls: 1.3 keeps the plane within 3.3 degrees
+/// where 2 left it 5.5 off.
+const POLYGON_MAX_OVER_MEDIAN: f32 = 1.3;
+/// Pixels taken off a corner prompt's mask: the operator's corners are approximate, and
+/// the pixels at the outline mix panel and wall.
+const POLYGON_ERODE_PX: u32 = 1;
+
+/// A corner prompt's mask (see [`screen_mask`]).
+fn polygon_mask(frame: &PhaseFrame, quad: &[[f64; 2]; 4]) -> Vec<bool> {
+    let (w, h) = (frame.width as usize, frame.height as usize);
+    let inside: Vec<bool> = (0..w * h)
+        .map(|i| frame.valid[i] && inside_convex(quad, [(i % w) as f64, (i / w) as f64]))
+        .collect();
+    let mut amps: Vec<f32> = (0..w * h)
+        .filter(|&i| inside[i])
+        .map(|i| frame.amplitude[i])
+        .collect();
+    if amps.is_empty() {
+        return inside;
+    }
+    amps.sort_by(f32::total_cmp);
+    let cap = POLYGON_MAX_OVER_MEDIAN * amps[amps.len() / 2].max(1.0);
+    let mut mask: Vec<bool> = (0..w * h)
+        .map(|i| inside[i] && frame.amplitude[i] < cap)
+        .collect();
+    erode_mask(&mut mask, w, h, POLYGON_ERODE_PX);
+    mask
+}
+
+/// Takes `by` pixels off the mask's edge (the image's edge counts as outside).
+fn erode_mask(mask: &mut [bool], w: usize, h: usize, by: u32) {
+    for _ in 0..by {
+        let prev = mask.to_vec();
+        for i in 0..w * h {
             let (u, v) = (i % w, i / w);
             if prev[i]
                 && (u == 0
@@ -200,18 +258,17 @@ pub fn screen_mask(frame: &PhaseFrame, config: &SlabConfig) -> Vec<bool> {
             }
         }
     }
-    mask
 }
 
 /// A screen pixel's measurement: its ray, the distance measured along it, and its weight (the
 /// inverse of its depth variance, amplitude squared) as measured and as capped for the fit.
 #[derive(Debug, Clone, Copy)]
-struct ScreenPoint {
-    origin: Vector3<f64>,
-    ray: Vector3<f64>,
-    distance: f64,
-    weight: f64,
-    capped: f64,
+pub(crate) struct ScreenPoint {
+    pub(crate) origin: Vector3<f64>,
+    pub(crate) ray: Vector3<f64>,
+    pub(crate) distance: f64,
+    pub(crate) weight: f64,
+    pub(crate) capped: f64,
 }
 
 impl ScreenPoint {
@@ -256,6 +313,58 @@ fn refine_plane(
     Some((origin + n * sol.z, (n - x * sol.x - y * sol.y).normalize()))
 }
 
+/// A plane fitted to screen pixels: a point on it, its normal, the pixels kept after
+/// trimming, and the robust scale of their scaled residuals.
+pub(crate) struct PlaneFit {
+    pub(crate) origin: Vector3<f64>,
+    pub(crate) normal: Vector3<f64>,
+    pub(crate) kept: Vec<ScreenPoint>,
+    pub(crate) scale: f64,
+}
+
+/// Fits a plane to `points` from their weighted centroid facing `normal`: Gauss-Newton steps,
+/// trimming on residuals along the rays scaled by their expected noise. `None` when the
+/// points do not fix a plane.
+pub(crate) fn fit_plane(points: &[ScreenPoint], normal: Vector3<f64>) -> Option<PlaneFit> {
+    let total: f64 = points.iter().map(|q| q.capped).sum();
+    if points.is_empty() || total <= 0.0 {
+        return None;
+    }
+    let mut origin = points
+        .iter()
+        .map(|q| q.point() * q.capped)
+        .sum::<Vector3<f64>>()
+        / total;
+    let mut normal = normal;
+    let mut kept = points.to_vec();
+    let mut scale = f64::INFINITY;
+    for round in 0..12 {
+        (origin, normal) = refine_plane(&kept, origin, normal)?;
+        if round >= 2 {
+            let mut z: Vec<f64> = kept
+                .iter()
+                .map(|q| scaled_residual(q, &origin, &normal).abs())
+                .collect();
+            z.sort_by(f64::total_cmp);
+            scale = 1.4826 * z[z.len() / 2];
+            kept = points
+                .iter()
+                .filter(|q| scaled_residual(q, &origin, &normal).abs() < 3.0 * scale)
+                .copied()
+                .collect();
+            if kept.is_empty() {
+                return None;
+            }
+        }
+    }
+    Some(PlaneFit {
+        origin,
+        normal,
+        kept,
+        scale,
+    })
+}
+
 /// Distance of a measurement from the plane along its ray, scaled by the square root of its
 /// weight.
 fn scaled_residual(q: &ScreenPoint, origin: &Vector3<f64>, normal: &Vector3<f64>) -> f64 {
@@ -265,6 +374,69 @@ fn scaled_residual(q: &ScreenPoint, origin: &Vector3<f64>, normal: &Vector3<f64>
     }
     let s0 = (origin - q.origin).dot(normal) / along;
     (q.distance - s0) * q.weight.sqrt()
+}
+
+/// The screen pixels of every frame (its mask from `hint`) as measurements, weighted by
+/// amplitude squared (the inverse of their depth variance) and capped for the fit at three
+/// times the median amplitude: the few bright pixels beside a highlight would otherwise
+/// outweigh the whole panel, and they carry the amplitude-related depth error besides.
+fn screen_points(
+    spec: &SensorSpec,
+    frames: &[PhaseFrame],
+    poses: &[Pose],
+    hint: &ScreenHint,
+    config: &SlabConfig,
+) -> Result<Vec<ScreenPoint>> {
+    let w = spec.width as usize;
+    let mut points: Vec<ScreenPoint> = Vec::new();
+    for (frame, pose) in frames.iter().zip(poses) {
+        let mask = screen_mask(frame, hint.seed_for(spec, pose), config);
+        for (i, _) in mask
+            .iter()
+            .enumerate()
+            .filter(|(i, m)| **m && !frame.saturated[*i])
+        {
+            let (o, d) = pixel_ray(spec, pose, (i % w) as f64, (i / w) as f64);
+            let po = PhaseOutputs {
+                p1: f64::from(frame.p1[i]),
+                p2: f64::from(frame.p2[i]),
+            };
+            let a = po.amplitude();
+            if a > 0.0 {
+                let distance = po.distance_m(spec.modulation_hz);
+                points.push(ScreenPoint {
+                    origin: o,
+                    ray: d,
+                    distance,
+                    weight: a * a,
+                    capped: a * a,
+                });
+            }
+        }
+    }
+    if points.len() < 100 {
+        let wanted = match hint {
+            ScreenHint::Centre => {
+                "a dark region at the image centre, against a brighter background"
+            }
+            ScreenHint::Point(_) => {
+                "a dark region at the prompt's point, against a brighter background"
+            }
+            ScreenHint::Quad(_) => "valid pixels inside the prompt's corners",
+        };
+        return Err(FieldError::Data(format!(
+            "only {} screen pixels in {} frames: no screen in view ({wanted})",
+            points.len(),
+            frames.len()
+        )));
+    }
+    let mut amps: Vec<f64> = points.iter().map(|q| q.weight.sqrt()).collect();
+    amps.sort_by(f64::total_cmp);
+    let cap = 3.0 * amps[amps.len() / 2];
+    for q in &mut points {
+        q.capped = q.weight.min(cap * cap);
+    }
+    Ok(points)
 }
 
 impl ScreenSlab {
@@ -291,83 +463,45 @@ impl ScreenSlab {
         poses: &[Pose],
         config: &SlabConfig,
     ) -> Result<Self> {
-        let w = spec.width as usize;
-        // Screen pixels of every frame as world points, weighted by amplitude squared (the
-        // inverse of their depth variance).
-        let mut points: Vec<ScreenPoint> = Vec::new();
-        for (frame, pose) in frames.iter().zip(poses) {
-            let mask = screen_mask(frame, config);
-            for (i, _) in mask
-                .iter()
-                .enumerate()
-                .filter(|(i, m)| **m && !frame.saturated[*i])
-            {
-                let (o, d) = pixel_ray(spec, pose, (i % w) as f64, (i / w) as f64);
-                let po = PhaseOutputs {
-                    p1: f64::from(frame.p1[i]),
-                    p2: f64::from(frame.p2[i]),
-                };
-                let a = po.amplitude();
-                if a > 0.0 {
-                    let distance = po.distance_m(spec.modulation_hz);
-                    points.push(ScreenPoint {
-                        origin: o,
-                        ray: d,
-                        distance,
-                        weight: a * a,
-                        capped: a * a,
-                    });
-                }
-            }
-        }
-        if points.len() < 100 {
-            return Err(FieldError::Data(format!(
-                "only {} screen pixels in {} frames: no screen in view (a dark region at the image centre, against a brighter background)",
-                points.len(),
-                frames.len()
-            )));
-        }
-        // Cap the weights at three times the median amplitude: the few bright pixels beside a
-        // highlight would otherwise outweigh the whole panel, and they carry the
-        // amplitude-related depth error besides.
-        let mut amps: Vec<f64> = points.iter().map(|q| q.weight.sqrt()).collect();
-        amps.sort_by(f64::total_cmp);
-        let cap = 3.0 * amps[amps.len() / 2];
-        for q in &mut points {
-            q.capped = q.weight.min(cap * cap);
-        }
-        // From the weighted centroid facing the mean view: Gauss-Newton steps, trimming on
-        // residuals along the rays scaled by their expected noise.
-        let no_plane = || FieldError::Data("no plane fits the screen's pixels".into());
-        let total: f64 = points.iter().map(|q| q.capped).sum();
-        let mut origin = points
-            .iter()
-            .map(|q| q.point() * q.capped)
-            .sum::<Vector3<f64>>()
-            / total;
-        let mut normal = poses
+        let mean_forward = poses
             .iter()
             .map(Pose::forward)
             .sum::<Vector3<f64>>()
             .normalize();
-        let mut kept = points.clone();
-        let mut scale = f64::INFINITY;
-        for round in 0..12 {
-            (origin, normal) = refine_plane(&kept, origin, normal).ok_or_else(no_plane)?;
-            if round >= 2 {
-                let mut z: Vec<f64> = kept
-                    .iter()
-                    .map(|q| scaled_residual(q, &origin, &normal).abs())
-                    .collect();
-                z.sort_by(f64::total_cmp);
-                scale = 1.4826 * z[z.len() / 2];
-                kept = points
-                    .iter()
-                    .filter(|q| scaled_residual(q, &origin, &normal).abs() < 3.0 * scale)
-                    .copied()
-                    .collect();
+        let mut hint = ScreenHint::resolve(config.prompt.as_ref(), spec, frames, poses)?;
+        // One frame's pixels place a corner prompt only roughly: the corners are placed
+        // again on the plane fitted to every frame, and the masks drawn again from them.
+        let rounds = if matches!(hint, ScreenHint::Quad(_)) {
+            3
+        } else {
+            1
+        };
+        let mut fit = None;
+        for round in 0..rounds {
+            let points = screen_points(spec, frames, poses, &hint, config)?;
+            let found = fit_plane(&points, mean_forward)
+                .ok_or_else(|| FieldError::Data("no plane fits the screen's pixels".into()))?;
+            if round + 1 < rounds {
+                hint = hint.on_plane(
+                    config.prompt.as_ref(),
+                    spec,
+                    poses,
+                    &found.origin,
+                    &found.normal,
+                )?;
             }
+            fit = Some(found);
         }
+        let Some(PlaneFit {
+            origin,
+            normal,
+            kept,
+            scale,
+        }) = fit
+        else {
+            return Err(FieldError::Data("no plane fits the screen's pixels".into()));
+        };
+        let mut normal = normal;
         // The normal points away from the sensors.
         let mean_eye =
             poses.iter().map(Pose::position).sum::<Vector3<f64>>() / poses.len().max(1) as f64;

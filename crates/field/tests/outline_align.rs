@@ -4,6 +4,7 @@
 use nalgebra::{UnitQuaternion, Vector3};
 use nirf_field::ScreenSlab;
 use nirf_field::outline_align::align_to_outline;
+use nirf_field::screen_prompt::MaskSeed;
 use nirf_field::slab::SlabConfig;
 use nirf_tof::{PhaseFrame, Pose, SensorSpec};
 
@@ -78,6 +79,7 @@ fn a_pose_turned_a_few_tenths_of_a_degree_is_brought_back_onto_the_screen() {
         &tracked,
         &slab,
         rect,
+        &[MaskSeed::Centre; 3],
         &SlabConfig::default(),
     );
     assert_eq!((report.aligned, report.skipped), (3, 0));
@@ -113,6 +115,7 @@ fn a_frame_without_an_outline_keeps_its_pose() {
         &[pose],
         &slab,
         [-0.075, -0.035, 0.075, 0.035],
+        &[MaskSeed::Centre],
         &SlabConfig::default(),
     );
     assert_eq!((report.aligned, report.skipped), (0, 1));

@@ -2,6 +2,7 @@
 //! is known.
 
 use nalgebra::Vector3;
+use nirf_field::screen_prompt::ScreenPrompt;
 use nirf_field::slab::{ScreenSlab, SlabConfig};
 use nirf_tof::scene::{PanelPreset, WallMaterial};
 use nirf_tof::simulate::{SimulationConfig, Simulator};
@@ -109,4 +110,188 @@ fn a_bundle_with_no_screen_in_view_is_refused() {
     let err = ScreenSlab::estimate(&spec, &frames, &poses, &SlabConfig::default())
         .expect_err("nothing to fit");
     assert!(err.to_string().contains("no screen in view"), "{err}");
+}
+
+/// Where the truth's screen corners appear in frame `k`, nudged by a few pixels as an
+/// operator's clicks would be.
+fn clicked_corners(truth: &Truth, spec: &SensorSpec, pose: &Pose) -> [[f64; 2]; 4] {
+    let nudges = [[2.0, -1.5], [-1.0, 2.0], [1.5, 1.0], [-2.0, -1.0]];
+    let mut out = [[0.0; 2]; 4];
+    for ((c, n), o) in truth.screen.corners_m.iter().zip(nudges).zip(&mut out) {
+        let cam = pose.world_to_camera(&Vector3::from(*c));
+        let (u, v) = spec
+            .intrinsics
+            .project([cam.x, cam.y, cam.z])
+            .expect("in front");
+        *o = [u + n[0], v + n[1]];
+    }
+    out
+}
+
+fn with_prompt(prompt: ScreenPrompt) -> SlabConfig {
+    SlabConfig {
+        prompt: Some(prompt),
+        ..SlabConfig::default()
+    }
+}
+
+#[test]
+fn a_corner_prompt_finds_the_screen_on_a_steel_wall() {
+    // The scan refused above for want of an outline: four approximate corners in one frame
+    // stand for it, and the plane and extent come out as on a bright wall.
+    let (frames, poses, truth, spec) = scan(PanelPreset::Axon30, WallMaterial::Steel, 4);
+    // Corners listed out of order: the prompt takes them in any order.
+    let c = clicked_corners(&truth, &spec, &poses[30]);
+    let prompt = ScreenPrompt::Corners {
+        frame: 30,
+        corners: [c[2], c[0], c[1], c[3]],
+    };
+    let slab = ScreenSlab::estimate(&spec, &frames, &poses, &with_prompt(prompt))
+        .expect("the prompted screen");
+    let iso = slab.local_to_world.isometry();
+    let tilt = (iso.rotation * Vector3::z())
+        .z
+        .clamp(-1.0, 1.0)
+        .acos()
+        .to_degrees();
+    let offset = iso.translation.vector.z;
+    eprintln!(
+        "prompted on steel: tilt {tilt:.2} deg, offset {:.1} mm, size {:?}",
+        offset * 1e3,
+        slab.size()
+    );
+    // The steel wall's highlight crosses the panel and biases its depth: within 4 degrees
+    // and 6 mm (the slab reaches 1 cm in front and 4 cm behind).
+    assert!(tilt < 4.0, "plane normal off by {tilt} degrees");
+    assert!(offset.abs() < 0.006, "plane {offset} m from the screen");
+    for c in &truth.screen.corners_m {
+        let l = slab.to_local(&Vector3::from(*c));
+        for a in 0..2 {
+            assert!(
+                l[a] > slab.min[a] && l[a] < slab.max[a],
+                "corner {c:?} outside the slab {slab:?}"
+            );
+        }
+    }
+    let size = slab.size();
+    assert!(
+        size[0] < truth.screen.width_m + 0.04 && size[1] < truth.screen.height_m + 0.04,
+        "slab {size:?} much larger than the {} x {} m screen",
+        truth.screen.width_m,
+        truth.screen.height_m
+    );
+}
+
+/// The frames as a sensor whose optical axis sits `by` pixels left of the image centre
+/// would see them: every image moves right by `by` pixels (the left columns repeat the
+/// first), and the principal point with it.
+fn shifted(frames: &[PhaseFrame], spec: &SensorSpec, by: usize) -> (Vec<PhaseFrame>, SensorSpec) {
+    let w = spec.width as usize;
+    let shift = |v: &[f32]| -> Vec<f32> {
+        v.chunks(w)
+            .flat_map(|row| (0..w).map(move |u| row[u.saturating_sub(by)]))
+            .collect()
+    };
+    let shift_b = |v: &[bool]| -> Vec<bool> {
+        v.chunks(w)
+            .flat_map(|row| (0..w).map(move |u| row[u.saturating_sub(by)]))
+            .collect()
+    };
+    let out = frames
+        .iter()
+        .map(|f| PhaseFrame {
+            width: f.width,
+            height: f.height,
+            p1: shift(&f.p1),
+            p2: shift(&f.p2),
+            amplitude: shift(&f.amplitude),
+            saturated: shift_b(&f.saturated),
+            valid: shift_b(&f.valid),
+        })
+        .collect();
+    let mut spec = spec.clone();
+    spec.intrinsics.cx += by as f64;
+    (out, spec)
+}
+
+#[test]
+fn a_point_prompt_finds_a_screen_away_from_the_image_centre() {
+    let (frames, poses, truth, spec) = scan(PanelPreset::Axon40, WallMaterial::Paper, 3);
+    let plain =
+        ScreenSlab::estimate(&spec, &frames, &poses, &SlabConfig::default()).expect("plain");
+    // Moved 70 pixels right, the screen leaves the image centre, which the finder seeds at
+    // without a prompt: whatever it finds there is not the screen.
+    let (frames, spec) = shifted(&frames, &spec, 70);
+    let unprompted = ScreenSlab::estimate(&spec, &frames, &poses, &SlabConfig::default());
+    let matches_plain = |slab: &ScreenSlab| {
+        (0..2).all(|a| {
+            (slab.min[a] - plain.min[a]).abs() < 2e-3 && (slab.max[a] - plain.max[a]).abs() < 2e-3
+        })
+    };
+    assert!(
+        unprompted.as_ref().map_or(true, |s| !matches_plain(s)),
+        "{unprompted:?}"
+    );
+    // A point a third of the way across the panel in frame 10.
+    let c = &truth.screen.corners_m;
+    let on_screen = Vector3::new(
+        c[0][0] + (c[1][0] - c[0][0]) / 3.0,
+        c[0][1] + (c[3][1] - c[0][1]) / 3.0,
+        c[0][2],
+    );
+    let k = 10;
+    let cam = poses[k].world_to_camera(&on_screen);
+    let (u, v) = spec
+        .intrinsics
+        .project([cam.x, cam.y, cam.z])
+        .expect("in front");
+    let pointed = ScreenSlab::estimate(
+        &spec,
+        &frames,
+        &poses,
+        &with_prompt(ScreenPrompt::Point {
+            frame: k,
+            pixel: [u, v],
+        }),
+    )
+    .expect("the pointed screen");
+    assert!(matches_plain(&pointed), "{pointed:?} vs {plain:?}");
+}
+
+#[test]
+fn a_malformed_prompt_is_refused_with_what_is_wrong() {
+    let (frames, poses, _, spec) = scan(PanelPreset::Axon40, WallMaterial::Paper, 6);
+    let n = frames.len();
+    let cases = [
+        (
+            ScreenPrompt::Point {
+                frame: n,
+                pixel: [80.0, 60.0],
+            },
+            format!("frame {n} is out of range: the scan has {n} frames"),
+        ),
+        (
+            ScreenPrompt::Point {
+                frame: 0,
+                pixel: [400.0, 60.0],
+            },
+            "is outside frame 0".to_string(),
+        ),
+        (
+            ScreenPrompt::Corners {
+                frame: 1,
+                corners: [[10.0, 10.0], [50.0, 10.0], [90.0, 10.0], [130.0, 10.0]],
+            },
+            "the corners of frame 1 enclose 0 square pixels".to_string(),
+        ),
+    ];
+    for (prompt, want) in cases {
+        let err = ScreenSlab::estimate(&spec, &frames, &poses, &with_prompt(prompt.clone()))
+            .expect_err("refused");
+        let text = err.to_string();
+        assert!(
+            text.contains("screen prompt") && text.contains(&want),
+            "{prompt:?}: {text}"
+        );
+    }
 }

@@ -16,6 +16,7 @@ use nirf_field::device::inference_device;
 use nirf_tof::truth::{DetectedCamera, Detections, Votes};
 use nirf_tof::{Bundle, PhaseFrame, Pose};
 
+use crate::prompt::PromptArgs;
 use crate::train::{FitSettings, fit, scan_name};
 
 /// Which detector runs.
@@ -64,6 +65,8 @@ pub struct DetectArgs {
     /// suspicious cells, every ray's verdict) as JSON to this file.
     #[arg(long)]
     trace: Option<PathBuf>,
+    #[command(flatten)]
+    prompt: PromptArgs,
 }
 
 /// Reads every frame and pose of a bundle.
@@ -199,10 +202,12 @@ pub fn run(args: DetectArgs) -> anyhow::Result<()> {
         .with_context(|| format!("opening bundle {}", args.bundle.display()))?;
     let spec = bundle.sensor().clone();
     let (frames, poses) = read_scan(&bundle)?;
-    let config = DetectConfig {
+    let prompt = args.prompt.prompt(frames.len())?;
+    let mut config = DetectConfig {
         stages: Stages::parse(&args.stages).context("--stages")?,
         ..DetectConfig::default()
     };
+    config.screen.slab.prompt = prompt.clone();
     if args.report.is_some() && args.method != Method::Nirf {
         bail!("--report draws NIRF's stages: it needs --method nirf");
     }
@@ -226,6 +231,7 @@ pub fn run(args: DetectArgs) -> anyhow::Result<()> {
                     device: args.device.clone(),
                     batch_rays: args.batch_rays,
                     max_cells: args.max_cells,
+                    prompt,
                     ..FitSettings::with_iters(args.iters)
                 };
                 fitted = fit(&bundle, &settings)?;

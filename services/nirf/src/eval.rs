@@ -6,6 +6,7 @@ use std::time::Instant;
 
 use anyhow::{Context, bail};
 use clap::{Args, ValueEnum};
+use nirf_detect::chart::group_chart;
 use nirf_detect::evaluation::{
     Condition, Group, Method, ScanOutcome, conditions, summarise, table_markdown,
 };
@@ -33,7 +34,8 @@ pub enum Methods {
 /// Arguments of `nirf eval`.
 #[derive(Debug, Args)]
 pub struct EvalArgs {
-    /// Where to write `table.md`, `summary.json` and one JSON per scan.
+    /// Where to write `table.md`, `summary.json`, a PNG bar chart per group
+    /// (`chart_GROUP.png`) and one JSON per scan.
     #[arg(long)]
     out: PathBuf,
     /// Quick mode: 2 scans per row, 60 frames, small fields (for tests and smoke runs).
@@ -254,7 +256,17 @@ pub fn run(args: EvalArgs) -> anyhow::Result<()> {
     )
     .with_context(|| format!("writing {}", table_path.display()))?;
     write_json(&args.out.join("summary.json"), &summary)?;
+    let mut charts = Vec::new();
+    for group in Group::ALL {
+        if let Some(image) = group_chart(group, &summary) {
+            let path = args.out.join(format!("chart_{}.png", group.name()));
+            std::fs::write(&path, image.to_png())
+                .with_context(|| format!("writing {}", path.display()))?;
+            charts.push(path.display().to_string());
+        }
+    }
     println!("{table}");
+    println!("charts: {}", charts.join(", "));
     println!(
         "{} scans in {:.0} s; table in {}",
         outcomes.len(),

@@ -28,6 +28,7 @@ mod logging;
 mod mesh;
 mod migrate;
 mod progress;
+mod prompt;
 mod provision;
 mod simulate;
 mod train;

@@ -10,12 +10,15 @@ use nirf_field::device::{inference_device, training_device};
 use nirf_field::quality::{evaluate, render_counts};
 use nirf_field::render::RayBatch;
 use nirf_field::scan::{FieldLayout, LayoutConfig, ScanData};
+use nirf_field::screen_prompt::ScreenPrompt;
 use nirf_field::slab::SlabConfig;
 use nirf_field::training::{TrainConfig, Trainer};
 use nirf_tof::preview::amplitude_preview;
 use nirf_tof::truth::Truth;
 use nirf_tof::{Bundle, PhaseFrame};
 use serde::Serialize;
+
+use crate::prompt::PromptArgs;
 
 /// Arguments of `nirf train`.
 #[derive(Debug, Args)]
@@ -55,6 +58,8 @@ pub struct TrainArgs {
     /// Print the report as one JSON object on stdout.
     #[arg(long)]
     json: bool,
+    #[command(flatten)]
+    prompt: PromptArgs,
 }
 
 /// What `nirf train --json` prints.
@@ -106,6 +111,8 @@ pub struct FitSettings {
     pub seed: u64,
     /// Whether to show a progress bar.
     pub progress: bool,
+    /// The operator's prompt for where the screen is.
+    pub prompt: Option<ScreenPrompt>,
 }
 
 impl FitSettings {
@@ -121,6 +128,7 @@ impl FitSettings {
             max_cells: 250_000,
             seed: 0,
             progress: true,
+            prompt: None,
         }
     }
 }
@@ -147,7 +155,11 @@ pub struct Fitted {
 pub fn fit(bundle: &Bundle, settings: &FitSettings) -> anyhow::Result<Fitted> {
     let start = Instant::now();
     let device = training_device(&settings.device)?;
-    let data = ScanData::from_bundle(bundle, &SlabConfig::default())
+    let slab_config = SlabConfig {
+        prompt: settings.prompt.clone(),
+        ..SlabConfig::default()
+    };
+    let data = ScanData::from_bundle(bundle, &slab_config)
         .with_context(|| format!("preparing {}", bundle.location()))?;
     let layout = FieldLayout::for_slab(
         &data.slab,
@@ -245,6 +257,7 @@ pub fn run_train(args: TrainArgs) -> anyhow::Result<()> {
             max_cells: args.max_cells,
             seed: args.seed,
             progress: true,
+            prompt: args.prompt.prompt(bundle.len())?,
         },
     )?;
     let inference = inference_device(&args.device)?;

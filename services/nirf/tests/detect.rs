@@ -136,6 +136,100 @@ fn the_coarse_stage_puts_a_detection_on_the_hidden_camera_of_a_phone_scan() {
     assert_eq!(baseline["format"], "nirf-detections/1");
 }
 
+#[test]
+fn four_corners_find_the_screen_on_a_steel_wall_where_the_finder_alone_cannot() {
+    let dir = tempfile::tempdir().expect("tmp");
+    let scan = simulate_with(
+        dir.path(),
+        "steel",
+        &[
+            "--wall",
+            "steel",
+            "--cameras",
+            "1",
+            "--seed",
+            "1",
+            "--frames",
+            "120",
+        ],
+    );
+    let out = nirf(&["detect", &scan, "--stages", "s1", "--json"]);
+    assert!(!out.status.success());
+    assert!(text(&out).contains("no screen in view"), "{}", text(&out));
+    // An operator's clicks on frame 60: the truth's corners, a few pixels off, out of order.
+    let truth: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(dir.path().join("steel.truth.json")).expect("truth"))
+            .expect("truth JSON");
+    let bundle = nirf_tof::Bundle::open(Path::new(&scan)).expect("bundle");
+    let pose = bundle.manifest().frames[60].pose.expect("pose");
+    let spec = bundle.sensor().clone();
+    let nudges = [[2.0, -2.0], [-2.0, 1.0], [1.0, 2.0], [-1.0, -2.0]];
+    let mut clicks = Vec::new();
+    for k in [2, 0, 3, 1] {
+        let c = &truth["screen"]["corners_m"][k];
+        let world = nalgebra::Vector3::new(
+            c[0].as_f64().expect("x"),
+            c[1].as_f64().expect("y"),
+            c[2].as_f64().expect("z"),
+        );
+        let cam = pose.world_to_camera(&world);
+        let (u, v) = spec
+            .intrinsics
+            .project([cam.x, cam.y, cam.z])
+            .expect("in front");
+        clicks.push(format!("{:.0},{:.0}", u + nudges[k][0], v + nudges[k][1]));
+    }
+    let corners = clicks.join(",");
+    let out = nirf(&[
+        "detect",
+        &scan,
+        "--stages",
+        "s1",
+        "--json",
+        "--prompt-frame",
+        "60",
+        "--prompt-corners",
+        &corners,
+    ]);
+    assert!(out.status.success(), "{}", text(&out));
+    let found: serde_json::Value = serde_json::from_slice(&out.stdout).expect("JSON");
+    for k in 0..4 {
+        let d = distance(
+            &found["screen"]["corners_m"][k],
+            &truth["screen"]["corners_m"][k],
+        );
+        assert!(d < 0.012, "corner {k} off by {d} m: {found}");
+    }
+    // The coarse stage has a detection on the camera (the fine stage would weed out the
+    // rest).
+    let camera = &truth["cameras"][0]["position_m"];
+    let nearest = found["cameras"]
+        .as_array()
+        .expect("list")
+        .iter()
+        .map(|c| on_screen(&c["position_m"], camera, &truth))
+        .fold(f64::INFINITY, f64::min);
+    assert!(
+        nearest < 0.008,
+        "nearest detection {nearest} m off: {found}"
+    );
+    // A malformed prompt is named.
+    let out = nirf(&[
+        "detect",
+        &scan,
+        "--stages",
+        "s1",
+        "--prompt-corners",
+        "1,2,3",
+    ]);
+    assert!(!out.status.success());
+    assert!(
+        text(&out).contains("--prompt-corners") && text(&out).contains("expected 8 numbers"),
+        "{}",
+        text(&out)
+    );
+}
+
 /// Both stages with a small field trained first (150 steps on 60 frames).
 fn detect_both_stages(scan: &str) -> serde_json::Value {
     let out = nirf(&[
@@ -307,6 +401,10 @@ fn eval_quick_writes_a_table_and_one_record_per_scan() {
     for row in summary.as_array().expect("rows") {
         assert_eq!(row["detection"]["total"], 0);
     }
+    // The group's bar chart, and none for the groups that did not run.
+    let chart = std::fs::read(out_dir.join("chart_no-camera.png")).expect("the chart");
+    assert_eq!(&chart[1..4], b"PNG");
+    assert!(!out_dir.join("chart_panels.png").exists());
     let out = nirf(&["eval", "--quick", "--group", "wall", "--out", o]);
     assert!(!out.status.success());
     assert!(
