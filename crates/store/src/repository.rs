@@ -78,6 +78,16 @@ pub trait ScanRepository: Send + Sync {
     /// Records a stored frame of an open scan of the device. The same frame twice is one row;
     /// the same index with another checksum is a conflict.
     async fn record_frame(&self, p: &Principal, frame: &FrameRecord) -> StoreResult<FrameInsert>;
+    /// Records stored frames of one open scan of the device in one transaction (one commit,
+    /// one advance of the audit chain, which still gets a row per frame). Each frame gets
+    /// its own outcome, in order, as [`ScanRepository::record_frame`] would give it; the
+    /// outer error is the batch's (the scan not visible, the database failing), and then
+    /// nothing was recorded.
+    async fn record_frames(
+        &self,
+        p: &Principal,
+        frames: &[FrameRecord],
+    ) -> StoreResult<Vec<StoreResult<FrameInsert>>>;
     /// A scan's frame rows, in index order.
     async fn frames(&self, p: &Principal, scan_id: i64) -> StoreResult<Vec<FrameRecord>>;
     /// Commits an open scan: checks that frames `0..expected_frames` are all stored and that

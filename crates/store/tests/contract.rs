@@ -1061,6 +1061,102 @@ async fn concurrent_frame_writes_of_one_tenant_all_land(store: &SqlStore) {
     assert!(v.is_intact(), "{v:?}");
 }
 
+/// A batch of frame rows gets each frame's own outcome, as one at a time would: new rows,
+/// a duplicate of a stored frame, a conflicting checksum, an index twice in the batch, a bad
+/// index; and one audit row per stored frame, the chain intact. Another device's scan
+/// refuses the whole batch and records nothing.
+async fn frame_batches_give_each_frame_its_outcome(store: &SqlStore) {
+    let f = fixture(store, "acme").await;
+    let (scan, _) = store
+        .open_scan(
+            &f.device,
+            &NewScan {
+                idempotency_key: "batch".into(),
+                sensor: sensor(),
+            },
+        )
+        .await
+        .expect("open");
+    store
+        .record_frame(&f.device, &frame(scan.id, 0, b"zero"))
+        .await
+        .expect("frame 0");
+    store
+        .record_frame(&f.device, &frame(scan.id, 1, b"one"))
+        .await
+        .expect("frame 1");
+    let audit_before = store.audit_log(&f.admin, 0, 1000).await.expect("log").len();
+    // 70 new frames: more than one statement's worth of rows.
+    let mut batch = vec![
+        frame(scan.id, 0, b"zero"),
+        frame(scan.id, 1, b"not one"),
+        frame(scan.id, 2, b"two"),
+        frame(scan.id, 2, b"two"),
+        frame(scan.id, -3, b"bad"),
+    ];
+    batch.extend((3..72).map(|i| frame(scan.id, i, format!("f{i}").as_bytes())));
+    let outcomes = store
+        .record_frames(&f.device, &batch)
+        .await
+        .expect("the batch");
+    assert_eq!(outcomes.len(), batch.len());
+    assert_eq!(
+        *outcomes[0].as_ref().expect("duplicate"),
+        FrameInsert::Duplicate
+    );
+    let conflict = outcomes[1].as_ref().expect_err("conflict").to_string();
+    assert!(
+        conflict.contains("frame 1 of scan") && conflict.contains("already stored"),
+        "{conflict}"
+    );
+    assert_eq!(*outcomes[2].as_ref().expect("new"), FrameInsert::Inserted);
+    assert_eq!(
+        *outcomes[3].as_ref().expect("twice"),
+        FrameInsert::Duplicate,
+        "the second copy in a batch meets the first"
+    );
+    let invalid = outcomes[4].as_ref().expect_err("bad index").to_string();
+    assert!(invalid.contains("frame_index"), "{invalid}");
+    assert!(
+        outcomes[5..]
+            .iter()
+            .all(|o| matches!(o, Ok(FrameInsert::Inserted))),
+        "{outcomes:?}"
+    );
+    let rows = store.frames(&f.device, scan.id).await.expect("frames");
+    assert_eq!(
+        rows.iter().map(|r| r.frame_index).collect::<Vec<_>>(),
+        (0..72).collect::<Vec<_>>()
+    );
+    assert_eq!(
+        rows[1].checksum,
+        payload_checksum(b"one"),
+        "the stored frame 1 stays"
+    );
+    let log = store.audit_log(&f.admin, 0, 1000).await.expect("log");
+    let stored: Vec<&str> = log[audit_before..]
+        .iter()
+        .filter(|e| e.action == "frame.store")
+        .map(|e| e.target.as_str())
+        .collect();
+    assert_eq!(stored.len(), 70, "one audit row per new frame");
+    assert_eq!(stored[0], format!("scan:{}/frame:2", scan.id));
+    let v = store.verify_audit(f.admin.tenant_id).await.expect("verify");
+    assert!(v.is_intact(), "{v:?}");
+    // Another tenant's device does not see the scan: the whole batch is refused.
+    let g = fixture(store, "globex").await;
+    let err = store
+        .record_frames(
+            &g.device,
+            &[frame(scan.id, 80, b"x"), frame(scan.id, 81, b"y")],
+        )
+        .await
+        .expect_err("not its scan");
+    assert!(err.to_string().contains("scan"), "{err}");
+    let rows = store.frames(&f.device, scan.id).await.expect("frames");
+    assert_eq!(rows.len(), 72, "nothing recorded");
+}
+
 macro_rules! contract {
     ($($name:ident),* $(,)?) => {
         mod on_sqlite {
@@ -1101,4 +1197,5 @@ contract!(
     waiting_workers_wake_on_enqueue,
     audit_chain_verifies_and_a_hand_edit_is_found,
     concurrent_frame_writes_of_one_tenant_all_land,
+    frame_batches_give_each_frame_its_outcome,
 );

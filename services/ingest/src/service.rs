@@ -28,6 +28,16 @@ use crate::status::{code_number, codec_status, store_status};
 /// Frames of one upload stream checked and stored at once while the next ones arrive.
 const FRAMES_IN_FLIGHT: usize = 4;
 
+/// Frame rows recorded per transaction: placed frames wait for this many, so one commit and
+/// one advance of the audit chain serve them all. The stream's response, which acknowledges
+/// its frames, comes after the last batch anyway.
+const ROWS_PER_BATCH: usize = 16;
+
+/// How long a placed frame's row waits for the batch to fill: a client sending faster than
+/// frames are stored fills batches; a slower one (a sensor capturing live) gets each row
+/// recorded within this time, so a cut connection finds its complete frames listed.
+const ROWS_WAIT: std::time::Duration = std::time::Duration::from_millis(5);
+
 /// Devices with no open stream whose entries the stream table keeps before it trims them.
 const IDLE_DEVICES_KEPT: usize = 1024;
 
@@ -81,6 +91,16 @@ struct PendingFrame {
     data: Vec<u8>,
     /// Set once the frame is known bad; its remaining chunks are skipped.
     refused: Option<Status>,
+    started: Instant,
+}
+
+/// A frame checked and in the object store, its row not yet recorded.
+struct Placed {
+    /// Its place among the stream's results.
+    slot: usize,
+    index: u32,
+    record: FrameRecord,
+    size: u64,
     started: Instant,
 }
 
@@ -149,68 +169,121 @@ impl IngestService {
         })
     }
 
-    /// Checks and stores one complete frame; the result says what happened.
-    async fn finish_frame(
-        &self,
-        p: &Principal,
-        scan_id: i64,
-        shape: &SensorShape,
-        frame: PendingFrame,
-        sha256: String,
-    ) -> FrameResult {
-        let (index, size, started) = (frame.index, frame.data.len() as u64, frame.started);
-        let outcome = self.store_frame(p, scan_id, shape, frame, sha256).await;
-        let latency = started.elapsed().as_micros() as u64;
-        match outcome {
-            Ok(duplicate) => {
-                let m = &self.metrics;
-                if duplicate {
-                    IngestMetrics::inc(&m.frames_duplicate);
-                } else {
-                    IngestMetrics::inc(&m.frames_stored);
-                    m.bytes_stored
-                        .fetch_add(size, std::sync::atomic::Ordering::Relaxed);
-                    m.frame_latency_us_sum
-                        .fetch_add(latency, std::sync::atomic::Ordering::Relaxed);
-                }
-                FrameResult {
-                    frame_index: index,
-                    code: 0,
-                    message: String::new(),
-                    duplicate,
-                }
-            }
-            Err(status) => {
-                IngestMetrics::inc(&self.metrics.frames_refused);
-                tracing::warn!(scan_id, frame = index, code = ?status.code(), message = status.message(), "frame refused");
-                FrameResult {
-                    frame_index: index,
-                    code: code_number(status.code()),
-                    message: status.message().to_string(),
-                    duplicate: false,
-                }
-            }
+    /// The result of a refused frame, counted and logged.
+    fn refused(&self, scan_id: i64, index: u32, status: &Status) -> FrameResult {
+        IngestMetrics::inc(&self.metrics.frames_refused);
+        tracing::warn!(scan_id, frame = index, code = ?status.code(), message = status.message(), "frame refused");
+        FrameResult {
+            frame_index: index,
+            code: code_number(status.code()),
+            message: status.message().to_string(),
+            duplicate: false,
         }
     }
 
-    async fn store_frame(
+    /// Takes a finished frame: a refused one gets its result now, a placed one joins the
+    /// batch of rows to record.
+    fn take_placed(
+        &self,
+        scan_id: i64,
+        placed: Result<(FrameRecord, u64, Instant), (u32, Status)>,
+        results: &mut Vec<Option<FrameResult>>,
+        batch: &mut Vec<Placed>,
+    ) {
+        let slot = results.len();
+        match placed {
+            Ok((record, size, started)) => {
+                results.push(None);
+                batch.push(Placed {
+                    slot,
+                    index: record.frame_index as u32,
+                    record,
+                    size,
+                    started,
+                });
+            }
+            Err((index, status)) => results.push(Some(self.refused(scan_id, index, &status))),
+        }
+    }
+
+    /// Records the rows of placed frames in one transaction and fills in their results.
+    async fn record_rows(
+        &self,
+        p: &Principal,
+        scan_id: i64,
+        batch: &mut Vec<Placed>,
+        results: &mut [Option<FrameResult>],
+    ) {
+        if batch.is_empty() {
+            return;
+        }
+        let placed = std::mem::take(batch);
+        let records: Vec<FrameRecord> = placed.iter().map(|f| f.record.clone()).collect();
+        let outcomes = match self.store.record_frames(p, &records).await {
+            Ok(outcomes) => outcomes,
+            Err(e) => {
+                let status = store_status(e);
+                for f in &placed {
+                    results[f.slot] = Some(self.refused(scan_id, f.index, &status));
+                }
+                return;
+            }
+        };
+        let m = &self.metrics;
+        for (f, outcome) in placed.into_iter().zip(outcomes) {
+            let result = match outcome {
+                Ok(insert) => {
+                    let duplicate = insert == FrameInsert::Duplicate;
+                    if duplicate {
+                        IngestMetrics::inc(&m.frames_duplicate);
+                    } else {
+                        IngestMetrics::inc(&m.frames_stored);
+                        m.bytes_stored
+                            .fetch_add(f.size, std::sync::atomic::Ordering::Relaxed);
+                        m.frame_latency_us_sum.fetch_add(
+                            f.started.elapsed().as_micros() as u64,
+                            std::sync::atomic::Ordering::Relaxed,
+                        );
+                    }
+                    FrameResult {
+                        frame_index: f.index,
+                        code: 0,
+                        message: String::new(),
+                        duplicate,
+                    }
+                }
+                Err(nirf_store::StoreError::Conflict(msg)) => self.refused(
+                    scan_id,
+                    f.index,
+                    &Status::already_exists(format!("frame {}: {msg}", f.index)),
+                ),
+                Err(e) => self.refused(scan_id, f.index, &store_status(e)),
+            };
+            results[f.slot] = Some(result);
+        }
+    }
+
+    /// Checks one complete frame and puts its payload in the object store; its row is
+    /// recorded with the next batch ([`IngestService::record_rows`]).
+    async fn place_frame(
         &self,
         p: &Principal,
         scan_id: i64,
         shape: &SensorShape,
         mut frame: PendingFrame,
         sha256: String,
-    ) -> Result<bool, Status> {
+    ) -> Result<(FrameRecord, u64, Instant), (u32, Status)> {
         let index = frame.index;
+        let refuse = |status: Status| (index, status);
         if let Some(status) = frame.refused {
-            return Err(status);
+            return Err(refuse(status));
         }
         if frame.data.len() as u64 != frame.declared {
-            return Err(Status::invalid_argument(format!(
+            return Err(refuse(Status::invalid_argument(format!(
                 "frame {index}: received {} bytes, frame_size declares {}",
                 frame.data.len(),
                 frame.declared
-            )));
+            ))));
         }
         // Checksum and decode (CPU work, about 2 ms a frame) off the async threads.
         let (width, height, full_scale) = (shape.width, shape.height, shape.full_scale);
@@ -236,17 +309,19 @@ impl IngestService {
             Ok((data, actual))
         })
         .await
-        .map_err(|e| Status::internal(format!("frame {index}: check task: {e}")))??;
-        frame.data = data;
-        let size_bytes = frame.data.len() as i64;
+        .map_err(|e| refuse(Status::internal(format!("frame {index}: check task: {e}"))))?
+        .map_err(refuse)?;
+        let size = data.len() as u64;
         let key = FrameObjects::frame_key(p.tenant_id, scan_id, i64::from(index));
         // The payload moves into the object store; it is not copied.
-        match self.objects.put_once(&key, Bytes::from(frame.data)).await {
+        match self.objects.put_once(&key, Bytes::from(data)).await {
             Ok(PutOutcome::Created | PutOutcome::AlreadyPresent) => {}
             Err(nirf_store::StoreError::Conflict(m)) => {
-                return Err(Status::already_exists(format!("frame {index}: {m}")));
+                return Err(refuse(Status::already_exists(format!(
+                    "frame {index}: {m}"
+                ))));
             }
-            Err(e) => return Err(store_status(e)),
+            Err(e) => return Err(refuse(store_status(e))),
         }
         let record = FrameRecord {
             scan_id,
@@ -254,18 +329,11 @@ impl IngestService {
             time_s: frame.time_s,
             pose: frame.pose,
             object_key: key,
-            size_bytes,
+            size_bytes: size as i64,
             checksum: actual,
             codec: frame.codec,
         };
-        match self.store.record_frame(p, &record).await {
-            Ok(FrameInsert::Inserted) => Ok(false),
-            Ok(FrameInsert::Duplicate) => Ok(true),
-            Err(nirf_store::StoreError::Conflict(m)) => {
-                Err(Status::already_exists(format!("frame {index}: {m}")))
-            }
-            Err(e) => Err(store_status(e)),
-        }
+        Ok((record, size, frame.started))
     }
 
     /// The scan a stream's first chunk names: visible to the device and still open.
@@ -413,9 +481,13 @@ impl Ingest for IngestService {
             return Ok(Response::new(UploadFramesResponse::default()));
         };
         let (scan_id, shape) = self.scan_for_upload(&p, first.scan_id).await?;
-        let mut results = Vec::new();
-        // Frames are checked and stored while the next ones arrive, a few at a time, and
-        // reported in the order they came.
+        let mut results: Vec<Option<FrameResult>> = Vec::new();
+        let mut batch: Vec<Placed> = Vec::new();
+        // When the rows waiting in `batch` are recorded even if it is not full.
+        let mut flush_at: Option<tokio::time::Instant> = None;
+        // Frames are checked and placed in the object store while the next ones arrive, a
+        // few at a time; their rows are recorded in batches; all are reported in the order
+        // they came.
         let mut in_flight = FuturesOrdered::new();
         let mut pending: Option<PendingFrame> = None;
         let mut next = Some(first);
@@ -425,7 +497,18 @@ impl Ingest for IngestService {
                 None => {
                     tokio::select! {
                         Some(r) = in_flight.next(), if !in_flight.is_empty() => {
-                            results.push(r);
+                            self.take_placed(scan_id, r, &mut results, &mut batch);
+                            if batch.len() >= ROWS_PER_BATCH {
+                                self.record_rows(&p, scan_id, &mut batch, &mut results).await;
+                                flush_at = None;
+                            } else if !batch.is_empty() && flush_at.is_none() {
+                                flush_at = Some(tokio::time::Instant::now() + ROWS_WAIT);
+                            }
+                            continue;
+                        }
+                        _ = tokio::time::sleep_until(flush_at.unwrap_or_else(tokio::time::Instant::now)), if flush_at.is_some() => {
+                            self.record_rows(&p, scan_id, &mut batch, &mut results).await;
+                            flush_at = None;
                             continue;
                         }
                         m = stream.message(), if in_flight.len() < FRAMES_IN_FLIGHT => match m {
@@ -466,14 +549,17 @@ impl Ingest for IngestService {
             if chunk.last
                 && let Some(done) = pending.take()
             {
-                in_flight.push_back(self.finish_frame(&p, scan_id, &shape, done, chunk.sha256));
+                in_flight.push_back(self.place_frame(&p, scan_id, &shape, done, chunk.sha256));
             }
         };
         // Frames completed before a broken stream are stored all the same.
         while let Some(r) = in_flight.next().await {
-            results.push(r);
+            self.take_placed(scan_id, r, &mut results, &mut batch);
         }
+        self.record_rows(&p, scan_id, &mut batch, &mut results)
+            .await;
         outcome?;
+        let results: Vec<FrameResult> = results.into_iter().flatten().collect();
         if let Some(f) = pending {
             return Err(Status::invalid_argument(format!(
                 "the stream ended inside frame {} (no last chunk); frames before it are stored",

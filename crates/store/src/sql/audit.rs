@@ -10,6 +10,10 @@ use crate::error::{DbContext, StoreError, StoreResult};
 use crate::model::{AuditEntry, now_ms};
 use crate::repository::AuditLog;
 
+/// Audit rows per INSERT statement (nine values each, well inside every database's limit on
+/// bound parameters).
+const AUDIT_ROWS_PER_STATEMENT: usize = 64;
+
 impl SqlStore {
     /// Appends one row to a tenant's chain inside the caller's transaction, so the audit row
     /// commits with the change it records or not at all.
@@ -19,6 +23,24 @@ impl SqlStore {
         tenant_id: i64,
         entry: NewAudit,
     ) -> StoreResult<AuditEntry> {
+        let mut rows = self.append_audits(conn, tenant_id, vec![entry]).await?;
+        rows.pop().ok_or(StoreError::Database {
+            during: "append audit row",
+            source: sqlx::Error::RowNotFound,
+        })
+    }
+
+    /// Appends rows to a tenant's chain, in order, inside the caller's transaction: the
+    /// chain's head is locked and advanced once, and the rows go in a few statements.
+    pub(crate) async fn append_audits(
+        &self,
+        conn: &mut AnyConnection,
+        tenant_id: i64,
+        entries: Vec<NewAudit>,
+    ) -> StoreResult<Vec<AuditEntry>> {
+        if entries.is_empty() {
+            return Ok(Vec::new());
+        }
         let head = sqlx::query(sqlx::AssertSqlSafe(format!(
             "SELECT audit_seq, audit_hash FROM tenants WHERE id = $1{}",
             self.for_update()
@@ -31,57 +53,85 @@ impl SqlStore {
             kind: "tenant",
             id: tenant_id.to_string(),
         })?;
-        let seq: i64 = head
+        let mut seq: i64 = head
             .try_get::<i64, _>("audit_seq")
-            .during("decode audit head")?
-            + 1;
-        let prev_hash: String = head.try_get("audit_hash").during("decode audit head")?;
+            .during("decode audit head")?;
+        let mut prev_hash: String = head.try_get("audit_hash").during("decode audit head")?;
         let at_ms = now_ms();
-        let detail = entry.detail.to_string();
-        let hash = entry_hash(
-            tenant_id,
-            seq,
-            &entry.actor,
-            entry.action,
-            &entry.target,
-            &detail,
-            at_ms,
-            &prev_hash,
-        );
-        sqlx::query(
-            "INSERT INTO audit_log (tenant_id, seq, actor, action, target, detail, at_ms, prev_hash, hash) \
-             VALUES ($1, $2, $3, $4, $5, $6, $7, $8, $9)",
-        )
-        .bind(tenant_id)
-        .bind(seq)
-        .bind(&entry.actor)
-        .bind(entry.action)
-        .bind(&entry.target)
-        .bind(&detail)
-        .bind(at_ms)
-        .bind(&prev_hash)
-        .bind(&hash)
-        .execute(&mut *conn)
-        .await
-        .during("append audit row")?;
+        let mut out = Vec::with_capacity(entries.len());
+        for entry in entries {
+            seq += 1;
+            let detail = entry.detail.to_string();
+            let hash = entry_hash(
+                tenant_id,
+                seq,
+                &entry.actor,
+                entry.action,
+                &entry.target,
+                &detail,
+                at_ms,
+                &prev_hash,
+            );
+            out.push(AuditEntry {
+                tenant_id,
+                seq,
+                actor: entry.actor,
+                action: entry.action.to_string(),
+                target: entry.target,
+                detail,
+                at_ms,
+                prev_hash: std::mem::replace(&mut prev_hash, hash.clone()),
+                hash,
+            });
+        }
+        for rows in out.chunks(AUDIT_ROWS_PER_STATEMENT) {
+            let values: Vec<String> = (0..rows.len())
+                .map(|r| {
+                    let b = r * 9;
+                    format!(
+                        "(${}, ${}, ${}, ${}, ${}, ${}, ${}, ${}, ${})",
+                        b + 1,
+                        b + 2,
+                        b + 3,
+                        b + 4,
+                        b + 5,
+                        b + 6,
+                        b + 7,
+                        b + 8,
+                        b + 9
+                    )
+                })
+                .collect();
+            let sql = format!(
+                "INSERT INTO audit_log (tenant_id, seq, actor, action, target, detail, at_ms, prev_hash, hash) VALUES {}",
+                values.join(", ")
+            );
+            let mut query = sqlx::query(sqlx::AssertSqlSafe(sql));
+            for row in rows {
+                query = query
+                    .bind(row.tenant_id)
+                    .bind(row.seq)
+                    .bind(row.actor.clone())
+                    .bind(row.action.clone())
+                    .bind(row.target.clone())
+                    .bind(row.detail.clone())
+                    .bind(row.at_ms)
+                    .bind(row.prev_hash.clone())
+                    .bind(row.hash.clone());
+            }
+            query
+                .execute(&mut *conn)
+                .await
+                .during("append audit rows")?;
+        }
         sqlx::query("UPDATE tenants SET audit_seq = $1, audit_hash = $2 WHERE id = $3")
             .bind(seq)
-            .bind(&hash)
+            .bind(&prev_hash)
             .bind(tenant_id)
             .execute(&mut *conn)
             .await
             .during("advance audit head")?;
-        Ok(AuditEntry {
-            tenant_id,
-            seq,
-            actor: entry.actor,
-            action: entry.action.to_string(),
-            target: entry.target,
-            detail,
-            at_ms,
-            prev_hash,
-            hash,
-        })
+        Ok(out)
     }
 }
 

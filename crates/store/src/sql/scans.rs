@@ -28,6 +28,10 @@ fn device_of(p: &Principal) -> StoreResult<(i64, i64)> {
     }
 }
 
+/// Frame rows per statement (ten values each, well inside every database's limit on bound
+/// parameters).
+const FRAME_ROWS_PER_STATEMENT: usize = 64;
+
 impl SqlStore {
     /// A scan the principal may see: its tenant's, and for a device its own.
     pub(crate) async fn visible_scan(
@@ -160,81 +164,151 @@ impl ScanRepository for SqlStore {
     }
 
     async fn record_frame(&self, p: &Principal, frame: &FrameRecord) -> StoreResult<FrameInsert> {
+        let mut outcomes = self.record_frames(p, std::slice::from_ref(frame)).await?;
+        outcomes.pop().ok_or(StoreError::Database {
+            during: "record frame",
+            source: sqlx::Error::RowNotFound,
+        })?
+    }
+
+    async fn record_frames(
+        &self,
+        p: &Principal,
+        frames: &[FrameRecord],
+    ) -> StoreResult<Vec<StoreResult<FrameInsert>>> {
         device_of(p)?;
-        if frame.frame_index < 0 {
-            return Err(StoreError::Invalid {
-                field: "frame_index",
-                message: format!("is {}, expected 0 or more", frame.frame_index),
-            });
-        }
-        if !frame.time_s.is_finite() {
-            return Err(StoreError::Invalid {
-                field: "time_s",
-                message: format!(
-                    "frame {}: is {}, expected a finite time",
-                    frame.frame_index, frame.time_s
-                ),
-            });
+        let Some(first) = frames.first() else {
+            return Ok(Vec::new());
+        };
+        let scan_id = first.scan_id;
+        // Each frame's own faults first: they refuse that frame, not the batch.
+        let mut outcomes: Vec<Option<StoreResult<FrameInsert>>> = frames
+            .iter()
+            .map(|frame| {
+                if frame.scan_id != scan_id {
+                    Some(Err(StoreError::Invalid {
+                        field: "scan_id",
+                        message: format!(
+                            "frame {}: scan {}, in a batch of scan {scan_id}",
+                            frame.frame_index, frame.scan_id
+                        ),
+                    }))
+                } else if frame.frame_index < 0 {
+                    Some(Err(StoreError::Invalid {
+                        field: "frame_index",
+                        message: format!("is {}, expected 0 or more", frame.frame_index),
+                    }))
+                } else if !frame.time_s.is_finite() {
+                    Some(Err(StoreError::Invalid {
+                        field: "time_s",
+                        message: format!(
+                            "frame {}: is {}, expected a finite time",
+                            frame.frame_index, frame.time_s
+                        ),
+                    }))
+                } else {
+                    None
+                }
+            })
+            .collect();
+        let candidates: Vec<usize> = (0..frames.len())
+            .filter(|&k| outcomes[k].is_none())
+            .collect();
+        if candidates.is_empty() {
+            return Ok(outcomes.into_iter().flatten().collect());
         }
         let mut tx = self.begin_write().await?;
-        let scan = self.visible_scan(&mut tx, p, frame.scan_id, true).await?;
-        let existing =
-            sqlx::query("SELECT checksum FROM frames WHERE scan_id = $1 AND frame_index = $2")
-                .bind(frame.scan_id)
-                .bind(frame.frame_index)
-                .fetch_optional(&mut *tx)
-                .await
-                .during("check frame")?;
-        if let Some(row) = existing {
-            let stored: String = row.try_get("checksum").during("decode frame")?;
-            return if stored == frame.checksum {
-                Ok(FrameInsert::Duplicate)
-            } else {
+        let scan = self.visible_scan(&mut tx, p, scan_id, true).await?;
+        // What is stored already, for every index of the batch.
+        let mut stored: std::collections::HashMap<i64, String> = std::collections::HashMap::new();
+        for chunk in candidates.chunks(FRAME_ROWS_PER_STATEMENT) {
+            let list: Vec<String> = (0..chunk.len()).map(|k| format!("${}", k + 2)).collect();
+            let sql = format!(
+                "SELECT frame_index, checksum FROM frames WHERE scan_id = $1 AND frame_index IN ({})",
+                list.join(", ")
+            );
+            let mut query = sqlx::query(sqlx::AssertSqlSafe(sql)).bind(scan_id);
+            for &k in chunk {
+                query = query.bind(frames[k].frame_index);
+            }
+            for row in query.fetch_all(&mut *tx).await.during("check frames")? {
+                let index: i64 = row.try_get("frame_index").during("decode frame")?;
+                let checksum: String = row.try_get("checksum").during("decode frame")?;
+                stored.insert(index, checksum);
+            }
+        }
+        let mut new = Vec::new();
+        for &k in &candidates {
+            let frame = &frames[k];
+            let outcome = if let Some(checksum) = stored.get(&frame.frame_index) {
+                if *checksum == frame.checksum {
+                    Ok(FrameInsert::Duplicate)
+                } else {
+                    Err(StoreError::Conflict(format!(
+                        "frame {} of scan {} is already stored with checksum {checksum}; this upload has {}",
+                        frame.frame_index, frame.scan_id, frame.checksum
+                    )))
+                }
+            } else if scan.state != ScanState::Open {
                 Err(StoreError::Conflict(format!(
-                    "frame {} of scan {} is already stored with checksum {stored}; this upload has {}",
-                    frame.frame_index, frame.scan_id, frame.checksum
+                    "scan {} is {}, frames are accepted only while it is open",
+                    scan.id,
+                    scan.state.as_str()
                 )))
+            } else {
+                // Later copies of this index in the same batch meet this one.
+                stored.insert(frame.frame_index, frame.checksum.clone());
+                new.push(k);
+                Ok(FrameInsert::Inserted)
             };
+            outcomes[k] = Some(outcome);
         }
-        if scan.state != ScanState::Open {
-            return Err(StoreError::Conflict(format!(
-                "scan {} is {}, frames are accepted only while it is open",
-                scan.id,
-                scan.state.as_str()
-            )));
+        let created_ms = now_ms();
+        for chunk in new.chunks(FRAME_ROWS_PER_STATEMENT) {
+            let values: Vec<String> = (0..chunk.len())
+                .map(|r| {
+                    let cols: Vec<String> = (1..=10).map(|c| format!("${}", r * 10 + c)).collect();
+                    format!("({})", cols.join(", "))
+                })
+                .collect();
+            let sql = format!(
+                "INSERT INTO frames (scan_id, frame_index, tenant_id, time_s, pose_json, object_key, size_bytes, checksum, codec, created_ms) VALUES {}",
+                values.join(", ")
+            );
+            let mut query = sqlx::query(sqlx::AssertSqlSafe(sql));
+            for &k in chunk {
+                let frame = &frames[k];
+                query = query
+                    .bind(frame.scan_id)
+                    .bind(frame.frame_index)
+                    .bind(p.tenant_id)
+                    .bind(frame.time_s)
+                    .bind(frame.pose.as_ref().map(|v| v.to_string()))
+                    .bind(frame.object_key.clone())
+                    .bind(frame.size_bytes)
+                    .bind(frame.checksum.clone())
+                    .bind(frame.codec.clone())
+                    .bind(created_ms);
+            }
+            query.execute(&mut *tx).await.during("insert frames")?;
         }
-        sqlx::query(
-            "INSERT INTO frames (scan_id, frame_index, tenant_id, time_s, pose_json, object_key, size_bytes, checksum, codec, created_ms) \
-             VALUES ($1, $2, $3, $4, $5, $6, $7, $8, $9, $10)",
-        )
-        .bind(frame.scan_id)
-        .bind(frame.frame_index)
-        .bind(p.tenant_id)
-        .bind(frame.time_s)
-        .bind(frame.pose.as_ref().map(|v| v.to_string()))
-        .bind(&frame.object_key)
-        .bind(frame.size_bytes)
-        .bind(&frame.checksum)
-        .bind(&frame.codec)
-        .bind(now_ms())
-        .execute(&mut *tx)
-        .await
-        .during("insert frame")?;
-        self.append_audit(
-            &mut tx,
-            p.tenant_id,
-            NewAudit::new(
-                p.actor(),
-                "frame.store",
-                format!("scan:{}/frame:{}", frame.scan_id, frame.frame_index),
-            )
-            .with_detail(
-                serde_json::json!({ "size_bytes": frame.size_bytes, "checksum": frame.checksum }),
-            ),
-        )
-        .await?;
-        tx.commit().await.during("commit frame")?;
-        Ok(FrameInsert::Inserted)
+        let audits = new
+            .iter()
+            .map(|&k| {
+                let frame = &frames[k];
+                NewAudit::new(
+                    p.actor(),
+                    "frame.store",
+                    format!("scan:{}/frame:{}", frame.scan_id, frame.frame_index),
+                )
+                .with_detail(
+                    serde_json::json!({ "size_bytes": frame.size_bytes, "checksum": frame.checksum }),
+                )
+            })
+            .collect();
+        self.append_audits(&mut tx, p.tenant_id, audits).await?;
+        tx.commit().await.during("commit frames")?;
+        Ok(outcomes.into_iter().flatten().collect())
     }
 
     async fn frames(&self, p: &Principal, scan_id: i64) -> StoreResult<Vec<FrameRecord>> {
