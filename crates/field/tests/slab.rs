@@ -41,16 +41,59 @@ fn scan(
     (frames, poses, truth, bundle.sensor().clone())
 }
 
-/// Finds the slab and returns (tilt in degrees, offset of the plane from the screen in m).
-fn found(preset: PanelPreset, wall: WallMaterial, seed: u64) -> (f64, f64, ScreenSlab, Truth) {
-    let (frames, poses, truth, spec) = scan(preset, wall, seed);
-    let slab = ScreenSlab::estimate(&spec, &frames, &poses, &SlabConfig::default())
-        .expect("a screen in view");
+/// How far the slab is from the truth's screen: (tilt of its normal in degrees, offset of
+/// its plane in metres).
+fn plane_error(slab: &ScreenSlab) -> (f64, f64) {
     let iso = slab.local_to_world.isometry();
     // The truth screen lies in world z = 0, facing -z: the slab's z axis points into it (+z).
     let normal = iso.rotation * Vector3::z();
     let tilt = normal.z.clamp(-1.0, 1.0).acos().to_degrees();
-    (tilt, iso.translation.vector.z, slab, truth)
+    (tilt, iso.translation.vector.z)
+}
+
+/// Asserts that the slab's plane is within `max_tilt_deg` and `max_offset_m` of the truth's
+/// screen, that it holds every corner, and that it is at most `max_excess_m` larger.
+fn assert_fits(
+    what: &str,
+    slab: &ScreenSlab,
+    truth: &Truth,
+    max_tilt_deg: f64,
+    max_offset_m: f64,
+    max_excess_m: f64,
+) {
+    let (tilt, offset) = plane_error(slab);
+    eprintln!(
+        "{what}: tilt {tilt:.2} deg, offset {:.1} mm, scatter {:.1} mm, {} px, size {:?}",
+        offset * 1e3,
+        slab.plane_scatter_m * 1e3,
+        slab.screen_pixels,
+        slab.size()
+    );
+    assert!(
+        tilt < max_tilt_deg,
+        "{what}: plane normal off by {tilt} degrees"
+    );
+    assert!(
+        offset.abs() < max_offset_m,
+        "{what}: plane {offset} m from the screen"
+    );
+    for c in &truth.screen.corners_m {
+        let l = slab.to_local(&Vector3::from(*c));
+        for a in 0..2 {
+            assert!(
+                l[a] > slab.min[a] && l[a] < slab.max[a],
+                "{what}: corner {c:?} outside the slab {slab:?}"
+            );
+        }
+    }
+    let size = slab.size();
+    assert!(
+        size[0] < truth.screen.width_m + max_excess_m
+            && size[1] < truth.screen.height_m + max_excess_m,
+        "{what}: slab {size:?} much larger than the {} x {} m screen",
+        truth.screen.width_m,
+        truth.screen.height_m
+    );
 }
 
 #[test]
@@ -62,31 +105,16 @@ fn the_plane_and_outline_of_phone_screens_are_found() {
         (PanelPreset::Axon20, WallMaterial::Cement, 4),
         (PanelPreset::Mix4, WallMaterial::Paper, 4),
     ] {
-        let (tilt, offset, slab, truth) = found(preset, wall, seed);
-        eprintln!(
-            "{preset} on {wall}: tilt {tilt:.2} deg, offset {:.1} mm, scatter {:.1} mm, {} px",
-            offset * 1e3,
-            slab.plane_scatter_m * 1e3,
-            slab.screen_pixels
-        );
-        assert!(tilt < 1.5, "{preset}: plane normal off by {tilt} degrees");
-        assert!(
-            offset.abs() < 0.005,
-            "{preset}: plane {offset} m from the screen"
-        );
-        for c in &truth.screen.corners_m {
-            let l = slab.to_local(&Vector3::from(*c));
-            for a in 0..2 {
-                assert!(
-                    l[a] > slab.min[a] && l[a] < slab.max[a],
-                    "{preset}: corner {c:?} outside the slab {slab:?}"
-                );
-            }
-        }
-        let size = slab.size();
-        assert!(
-            size[0] < truth.screen.width_m + 0.05 && size[1] < truth.screen.height_m + 0.05,
-            "{preset}: slab {size:?} much larger than the screen"
+        let (frames, poses, truth, spec) = scan(preset, wall, seed);
+        let slab = ScreenSlab::estimate(&spec, &frames, &poses, &SlabConfig::default())
+            .expect("a screen in view");
+        assert_fits(
+            &format!("{preset} on {wall}"),
+            &slab,
+            &truth,
+            1.5,
+            0.005,
+            0.05,
         );
     }
 }
@@ -148,38 +176,9 @@ fn a_corner_prompt_finds_the_screen_on_a_steel_wall() {
     };
     let slab = ScreenSlab::estimate(&spec, &frames, &poses, &with_prompt(prompt))
         .expect("the prompted screen");
-    let iso = slab.local_to_world.isometry();
-    let tilt = (iso.rotation * Vector3::z())
-        .z
-        .clamp(-1.0, 1.0)
-        .acos()
-        .to_degrees();
-    let offset = iso.translation.vector.z;
-    eprintln!(
-        "prompted on steel: tilt {tilt:.2} deg, offset {:.1} mm, size {:?}",
-        offset * 1e3,
-        slab.size()
-    );
     // The steel wall's highlight crosses the panel and biases its depth: within 4 degrees
     // and 6 mm (the slab reaches 1 cm in front and 4 cm behind).
-    assert!(tilt < 4.0, "plane normal off by {tilt} degrees");
-    assert!(offset.abs() < 0.006, "plane {offset} m from the screen");
-    for c in &truth.screen.corners_m {
-        let l = slab.to_local(&Vector3::from(*c));
-        for a in 0..2 {
-            assert!(
-                l[a] > slab.min[a] && l[a] < slab.max[a],
-                "corner {c:?} outside the slab {slab:?}"
-            );
-        }
-    }
-    let size = slab.size();
-    assert!(
-        size[0] < truth.screen.width_m + 0.04 && size[1] < truth.screen.height_m + 0.04,
-        "slab {size:?} much larger than the {} x {} m screen",
-        truth.screen.width_m,
-        truth.screen.height_m
-    );
+    assert_fits("axon30 on steel, prompted", &slab, &truth, 4.0, 0.006, 0.04);
 }
 
 /// The frames as a sensor whose optical axis sits `by` pixels left of the image centre
