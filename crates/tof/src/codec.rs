@@ -340,9 +340,89 @@ pub fn decode_for_sensor(
     decode(payload, limits)
 }
 
+/// Checks a payload that must be a `width x height` frame without decompressing it: the
+/// header (as [`read_header`]), the shape, and the zstd frame's own header and block
+/// structure (one frame, exactly the body, declaring the size the planes need, so a
+/// decompression bomb is refused here). What it cannot see is corrupt data inside a block:
+/// the payload's checksum guards its transport, and [`decode`] finds the rest.
+pub fn check_for_sensor(
+    payload: &[u8],
+    width: u32,
+    height: u32,
+    limits: &CodecLimits,
+) -> Result<Header, CodecError> {
+    let header = read_header(payload, limits)?;
+    if (header.width, header.height) != (width, height) {
+        return Err(CodecError::WrongShape(format!(
+            "a {} x {} frame, the sensor gives {width} x {height}",
+            header.width, header.height
+        )));
+    }
+    let n = header.width as u64 * header.height as u64;
+    let expected: u64 = header.widths.iter().map(|&b| u64::from(b) * n).sum();
+    let body = &payload[HEADER_LEN..];
+    match zstd::zstd_safe::get_frame_content_size(body) {
+        Ok(Some(size)) if size == expected => {}
+        Ok(Some(size)) => {
+            return Err(CodecError::Corrupt(format!(
+                "the zstd frame declares {size} bytes, the header's planes need {expected}"
+            )));
+        }
+        Ok(None) => {
+            return Err(CodecError::Corrupt(
+                "the zstd frame does not declare its decompressed size".into(),
+            ));
+        }
+        Err(_) => {
+            return Err(CodecError::Corrupt("no zstd frame header".into()));
+        }
+    }
+    match zstd::zstd_safe::find_frame_compressed_size(body) {
+        Ok(len) if len == body.len() => Ok(header),
+        Ok(len) => Err(CodecError::Corrupt(format!(
+            "the zstd frame takes {len} of the body's {} bytes",
+            body.len()
+        ))),
+        Err(code) => Err(CodecError::Corrupt(format!(
+            "the zstd frame's blocks do not parse ({})",
+            zstd::zstd_safe::get_error_name(code)
+        ))),
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_header_check_refuses_bombs_and_bad_frames_without_decompressing() {
+        let limits = CodecLimits::default();
+        let payload = encode(&frame(64, 48, 3), 3).expect("encode");
+        let header = check_for_sensor(&payload, 64, 48, &limits).expect("a good frame");
+        assert_eq!((header.width, header.height), (64, 48));
+        let err = check_for_sensor(&payload, 352, 286, &limits).expect_err("shape");
+        assert!(matches!(err, CodecError::WrongShape(_)), "{err}");
+        // A body that decompresses to 32 MiB behind a header of a 64 x 48 frame.
+        let mut bomb = payload[..HEADER_LEN].to_vec();
+        let body = zstd::bulk::compress(&vec![0u8; 32 << 20], 19).expect("bomb");
+        bomb[20..24].copy_from_slice(&(body.len() as u32).to_le_bytes());
+        bomb.extend_from_slice(&body);
+        let err = check_for_sensor(&bomb, 64, 48, &limits).expect_err("bomb");
+        assert!(err.to_string().contains("declares 33554432 bytes"), "{err}");
+        // Two frames where one belongs.
+        let mut doubled = payload.clone();
+        doubled.extend_from_slice(&payload[HEADER_LEN..]);
+        let len = (doubled.len() - HEADER_LEN) as u32;
+        doubled[20..24].copy_from_slice(&len.to_le_bytes());
+        let err = check_for_sensor(&doubled, 64, 48, &limits).expect_err("two frames");
+        assert!(err.to_string().contains("of the body's"), "{err}");
+        // A truncated block.
+        let mut cut = payload[..payload.len() - 7].to_vec();
+        let len = (cut.len() - HEADER_LEN) as u32;
+        cut[20..24].copy_from_slice(&len.to_le_bytes());
+        let err = check_for_sensor(&cut, 64, 48, &limits).expect_err("cut");
+        assert!(matches!(err, CodecError::Corrupt(_)), "{err}");
+    }
 
     fn frame(w: u32, h: u32, seed: u64) -> TapFrame {
         let mut rng = crate::seeded_rng::SeededRng::new(seed, &[1]);

@@ -3,6 +3,20 @@
 use nirf_store::{ObjectStoreConfig, StoreConfig};
 use serde::{Deserialize, Serialize};
 
+/// How much of each frame's payload ingest checks (its size, index, SHA-256 and codec name
+/// are always checked).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum PayloadCheck {
+    /// Decode the whole frame: corrupt data is refused at upload (about 1.7 ms of CPU for
+    /// a 340 kB frame).
+    Decode,
+    /// Check the codec's header and the zstd frame's header and block structure (shape,
+    /// declared sizes, decompression bombs) without decompressing; corrupt data inside a
+    /// block that the device itself checksummed is found when the train stage decodes it.
+    Header,
+}
+
 /// `[ingest]` settings, with the store and object store it writes to.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -23,6 +37,8 @@ pub struct IngestConfig {
     pub max_frames: u32,
     /// Upload streams one device may have open at once.
     pub streams_per_device: usize,
+    /// How much of each frame's payload is checked before it is stored.
+    pub payload_check: PayloadCheck,
     /// The database.
     pub store: StoreConfig,
     /// Where frame payloads go.
@@ -40,6 +56,7 @@ impl Default for IngestConfig {
             max_frame_bytes: 8 << 20,
             max_frames: 100_000,
             streams_per_device: 4,
+            payload_check: PayloadCheck::Decode,
             store: StoreConfig::default(),
             objects: ObjectStoreConfig::default(),
         }

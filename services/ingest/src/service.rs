@@ -21,7 +21,7 @@ use nirf_tof::codec::{self, CODEC_NAME, CodecLimits};
 use tokio::sync::{OwnedSemaphorePermit, Semaphore};
 use tonic::{Request, Response, Status, Streaming};
 
-use crate::config::IngestConfig;
+use crate::config::{IngestConfig, PayloadCheck};
 use crate::metrics::IngestMetrics;
 use crate::status::{code_number, codec_status, store_status};
 
@@ -285,8 +285,10 @@ impl IngestService {
                 frame.declared
             ))));
         }
-        // Checksum and decode (CPU work, about 2 ms a frame) off the async threads.
+        // Checksum and payload check (CPU work, about 2 ms a frame to decode) off the async
+        // threads.
         let (width, height, full_scale) = (shape.width, shape.height, shape.full_scale);
+        let check = self.config.payload_check;
         let data = std::mem::take(&mut frame.data);
         let (data, actual) = tokio::task::spawn_blocking(move || {
             let actual = payload_checksum(&data);
@@ -296,14 +298,25 @@ impl IngestService {
                 )));
             }
             let limits = CodecLimits::default();
-            let decoded = codec::decode_for_sensor(&data, width, height, &limits).map_err(|e| {
+            let refused = |e: codec::CodecError| {
                 let s = codec_status(&e);
                 Status::new(s.code(), format!("frame {index}: {}", s.message()))
-            })?;
-            if decoded.full_scale != full_scale {
+            };
+            let frame_scale = match check {
+                PayloadCheck::Decode => {
+                    codec::decode_for_sensor(&data, width, height, &limits)
+                        .map_err(refused)?
+                        .full_scale
+                }
+                PayloadCheck::Header => {
+                    codec::check_for_sensor(&data, width, height, &limits)
+                        .map_err(refused)?
+                        .full_scale
+                }
+            };
+            if frame_scale != full_scale {
                 return Err(Status::invalid_argument(format!(
-                    "frame {index}: full scale {}, the sensor's is {full_scale}",
-                    decoded.full_scale
+                    "frame {index}: full scale {frame_scale}, the sensor's is {full_scale}"
                 )));
             }
             Ok((data, actual))

@@ -3,6 +3,8 @@
 
 use std::time::Duration;
 
+use nirf_ingest::IngestConfig;
+use nirf_ingest::config::PayloadCheck;
 use nirf_ingest::test_support::TestIngest;
 use nirf_rpc::v1::ingest_client::IngestClient;
 use nirf_rpc::v1::{
@@ -34,7 +36,11 @@ async fn device_token(store: &SqlStore, tenant: &str) -> String {
 
 impl Harness {
     async fn start(name: &str) -> Harness {
-        let ingest = TestIngest::start(name, |_| {}).await.expect("ingest");
+        Self::start_with(name, |_| {}).await
+    }
+
+    async fn start_with(name: &str, adjust: impl FnOnce(&mut IngestConfig)) -> Harness {
+        let ingest = TestIngest::start(name, adjust).await.expect("ingest");
         let token = device_token(&ingest.store, "acme").await;
         let other_token = device_token(&ingest.store, "globex").await;
         Harness {
@@ -577,4 +583,50 @@ async fn with_a_certificate_the_service_speaks_only_tls() {
     assert!(matches!(refused, Ok(Err(_))), "plaintext was served");
 
     ingest.stop().await.expect("stop");
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_header_check_refuses_what_it_can_see_and_stores_the_rest_undecoded() {
+    let h = Harness::start_with("ingest_header_check", |c| {
+        c.payload_check = PayloadCheck::Header;
+    })
+    .await;
+    let mut c = h.client().await;
+    let scan = open(&mut c, &h.token, "sweep-header").await;
+    let good = frames(2);
+    let p0 = codec::encode(&good[0], 1).expect("encode");
+    // A bomb: a header of the sensor's frame over a zstd body of 32 MiB of zeros.
+    let mut bomb = p0[..24].to_vec();
+    let body = zstd::bulk::compress(&vec![0u8; 32 << 20], 19).expect("bomb");
+    bomb[20..24].copy_from_slice(&(body.len() as u32).to_le_bytes());
+    bomb.extend_from_slice(&body);
+    // Bytes flipped inside a compressed block: the device checksummed them as they are.
+    let mut flipped = codec::encode(&good[1], 1).expect("encode");
+    let mid = flipped.len() / 2;
+    for b in &mut flipped[mid..mid + 16] {
+        *b ^= 0x5a;
+    }
+    let mut stream = Vec::new();
+    stream.extend(chunks(scan, 0, &p0, &payload_checksum(&p0)));
+    stream.extend(chunks(scan, 1, &bomb, &payload_checksum(&bomb)));
+    stream.extend(chunks(scan, 2, &flipped, &payload_checksum(&flipped)));
+    let resp = upload(&mut c, &h.token, stream).await.expect("upload");
+    let by_index = |i: u32| {
+        resp.frames
+            .iter()
+            .find(|r| r.frame_index == i)
+            .expect("result")
+    };
+    assert_eq!(by_index(0).code, 0);
+    assert_eq!(by_index(1).code, Code::InvalidArgument as i32);
+    assert!(
+        by_index(1).message.contains("frame 1")
+            && by_index(1).message.contains("declares 33554432 bytes"),
+        "{}",
+        by_index(1).message
+    );
+    // Not decoded, so stored; the train stage's decode is where it is found.
+    assert_eq!(by_index(2).code, 0, "{}", by_index(2).message);
+    assert!(codec::decode(&flipped, &codec::CodecLimits::default()).is_err());
+    h.stop().await;
 }

@@ -11,6 +11,7 @@ use clap::Args;
 use nirf_edge_agent::spool::SpooledFrame;
 use nirf_edge_agent::upload::chunks_of;
 use nirf_ingest::IngestConfig;
+use nirf_ingest::config::PayloadCheck;
 use nirf_rpc::v1::ingest_client::IngestClient;
 use nirf_rpc::v1::ingest_server::{Ingest, IngestServer};
 use nirf_rpc::v1::{
@@ -43,9 +44,30 @@ pub struct BenchIngestArgs {
     /// Payload bytes per chunk.
     #[arg(long, default_value_t = 256 << 10)]
     chunk_bytes: usize,
+    /// How much of each payload ingest checks: decode (the default) or header.
+    #[arg(long, value_enum, default_value = "decode")]
+    payload_check: PayloadCheckArg,
     /// Print one JSON object instead of a table.
     #[arg(long)]
     json: bool,
+}
+
+/// `--payload-check`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+enum PayloadCheckArg {
+    /// Decode every frame.
+    Decode,
+    /// Check headers and the zstd frame's structure only.
+    Header,
+}
+
+impl PayloadCheckArg {
+    fn setting(self) -> PayloadCheck {
+        match self {
+            Self::Decode => PayloadCheck::Decode,
+            Self::Header => PayloadCheck::Header,
+        }
+    }
 }
 
 /// One run against one server.
@@ -322,6 +344,7 @@ async fn run_async(args: BenchIngestArgs) -> anyhow::Result<()> {
             url: objects.path().display().to_string(),
             ..ObjectStoreConfig::default()
         },
+        payload_check: args.payload_check.setting(),
         ..IngestConfig::default()
     };
     let store = SqlStore::connect(&config.store)
@@ -403,6 +426,7 @@ async fn run_async(args: BenchIngestArgs) -> anyhow::Result<()> {
                 "cores": cores,
                 "frame_kb": mean_kb,
                 "frames_per_stream": args.frames_per_stream,
+                "payload_check": format!("{:?}", args.payload_check).to_lowercase(),
                 "runs": rows.iter().map(|(i, b)| serde_json::json!({
                     "ingest": i, "bare": b, "ratio": i.mb_per_second / b.mb_per_second,
                 })).collect::<Vec<_>>(),
@@ -411,10 +435,12 @@ async fn run_async(args: BenchIngestArgs) -> anyhow::Result<()> {
     } else {
         println!(
             "ingest over loopback on {database}, {cores} cores: {} frames per agent of {mean_kb:.0} kB \
-             (nirf-taps/1), {} frames per stream, {} kB chunks; objects in a local directory",
+             (nirf-taps/1), {} frames per stream, {} kB chunks; objects in a local directory; \
+             payload check {:?}",
             args.frames,
             args.frames_per_stream,
-            args.chunk_bytes >> 10
+            args.chunk_bytes >> 10,
+            args.payload_check
         );
         println!(
             "{:>6} | {:>9} {:>8} {:>8} {:>8} | {:>9} {:>8} {:>8} | {:>5}",
