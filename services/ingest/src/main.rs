@@ -4,6 +4,7 @@ use anyhow::Context;
 use clap::Parser;
 use nirf_ingest::IngestConfig;
 use nirf_settings::{FlagValue, Layers};
+use nirf_telemetry::{LogFormat, init_logs};
 
 /// Serve `nirf.v1.Ingest` on gRPC. Settings come from the defaults, then `--config` (a TOML
 /// file with `[ingest]`, `[store]` and `[objects]` sections), then `NIRF__INGEST__*`,
@@ -65,16 +66,7 @@ fn flags(args: &Args) -> Vec<FlagValue> {
 #[tokio::main]
 async fn main() -> anyhow::Result<()> {
     let args = Args::parse();
-    let filter = tracing_subscriber::EnvFilter::try_from_default_env()
-        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info"));
-    let logs = tracing_subscriber::fmt()
-        .with_env_filter(filter)
-        .with_writer(std::io::stderr);
-    if args.log_json {
-        logs.json().init();
-    } else {
-        logs.init();
-    }
+    init_logs(LogFormat::json_if(args.log_json));
     let config: IngestConfig =
         Layers::new(&[("ingest", ""), ("store", "store"), ("objects", "objects")])
             .load(args.config.as_deref(), std::env::vars(), &flags(&args))

@@ -12,8 +12,10 @@
 //! - `nirf agent`: the edge agent (`nirf_edge_agent::cli`, also the `nirf-agent` binary);
 //! - `bench`, `bench_codec`, `bench_queue`, `bench_detect`, `bench_ingest`: `nirf bench ...`,
 //!   benchmarks that print numbers; `bench_database`: the database they run on;
-//! - `logging`: structured logs on stderr;
-//! - `progress`: progress bars for long work.
+//! - `progress`: progress bars for long work;
+//! - `prompt`: the screen prompt flags of `nirf train` and `nirf detect`.
+//!
+//! Logs are structured (`nirf_telemetry`).
 
 mod bench;
 mod bench_codec;
@@ -24,7 +26,6 @@ mod bench_queue;
 mod detect;
 mod eval;
 mod inspect;
-mod logging;
 mod mesh;
 mod migrate;
 mod progress;
@@ -75,7 +76,7 @@ enum Command {
 
 fn main() -> anyhow::Result<()> {
     let cli = Cli::parse();
-    logging::init(cli.log_json);
+    nirf_telemetry::init_logs(nirf_telemetry::LogFormat::json_if(cli.log_json));
     match cli.command {
         Command::Simulate(args) => simulate::run(args),
         Command::Inspect(args) => inspect::run(args),
