@@ -323,13 +323,14 @@ pub fn decode(payload: &[u8], limits: &CodecLimits) -> Result<TapFrame, CodecErr
     })
 }
 
-/// Decodes a payload that must be a `width x height` frame (the sensor's shape).
-pub fn decode_for_sensor(
+/// Reads a payload's header (as [`read_header`]) and checks that it is a `width x height`
+/// frame (the sensor's shape).
+fn read_sensor_header(
     payload: &[u8],
     width: u32,
     height: u32,
     limits: &CodecLimits,
-) -> Result<TapFrame, CodecError> {
+) -> Result<Header, CodecError> {
     let header = read_header(payload, limits)?;
     if (header.width, header.height) != (width, height) {
         return Err(CodecError::WrongShape(format!(
@@ -337,6 +338,17 @@ pub fn decode_for_sensor(
             header.width, header.height
         )));
     }
+    Ok(header)
+}
+
+/// Decodes a payload that must be a `width x height` frame (the sensor's shape).
+pub fn decode_for_sensor(
+    payload: &[u8],
+    width: u32,
+    height: u32,
+    limits: &CodecLimits,
+) -> Result<TapFrame, CodecError> {
+    read_sensor_header(payload, width, height, limits)?;
     decode(payload, limits)
 }
 
@@ -351,13 +363,7 @@ pub fn check_for_sensor(
     height: u32,
     limits: &CodecLimits,
 ) -> Result<Header, CodecError> {
-    let header = read_header(payload, limits)?;
-    if (header.width, header.height) != (width, height) {
-        return Err(CodecError::WrongShape(format!(
-            "a {} x {} frame, the sensor gives {width} x {height}",
-            header.width, header.height
-        )));
-    }
+    let header = read_sensor_header(payload, width, height, limits)?;
     let n = header.width as u64 * header.height as u64;
     let expected: u64 = header.widths.iter().map(|&b| u64::from(b) * n).sum();
     let body = &payload[HEADER_LEN..];

@@ -8,8 +8,8 @@ use nirf_ingest::config::PayloadCheck;
 use nirf_ingest::test_support::TestIngest;
 use nirf_rpc::v1::ingest_client::IngestClient;
 use nirf_rpc::v1::{
-    CommitScanRequest, FrameChunk, ListFramesRequest, OpenScanRequest, ScanStatusRequest,
-    SensorInfo, UploadFramesResponse,
+    CommitScanRequest, FrameChunk, FrameResult, ListFramesRequest, OpenScanRequest,
+    ScanStatusRequest, SensorInfo, UploadFramesResponse,
 };
 use nirf_store::model::{payload_checksum, scan_digest};
 use nirf_store::test_support::provision_device;
@@ -92,6 +92,24 @@ fn frames(n: usize) -> Vec<TapFrame> {
         ..SimulationConfig::default()
     });
     (0..n).map(|k| sim.noisy_frame(k)).collect()
+}
+
+/// The result of frame `index` in an upload's response.
+fn result_of(resp: &UploadFramesResponse, index: u32) -> &FrameResult {
+    resp.frames
+        .iter()
+        .find(|r| r.frame_index == index)
+        .expect("a result for the frame")
+}
+
+/// A decompression bomb: `payload`'s header (a frame of the sensor) over a zstd body of
+/// 32 MiB of zeros.
+fn bomb_behind(payload: &[u8]) -> Vec<u8> {
+    let mut bomb = payload[..24].to_vec();
+    let body = zstd::bulk::compress(&vec![0u8; 32 << 20], 19).expect("bomb");
+    bomb[20..24].copy_from_slice(&(body.len() as u32).to_le_bytes());
+    bomb.extend_from_slice(&body);
+    bomb
 }
 
 /// The chunks of one frame: 64 KiB pieces, metadata on the first, checksum on the last.
@@ -442,10 +460,7 @@ async fn bad_calls_and_bad_frames_are_refused_with_their_status() {
     };
     let wrong_size = payload(&small);
     let p2 = payload(&good[2]);
-    let mut bomb = p0[..24].to_vec();
-    let body = zstd::bulk::compress(&vec![0u8; 32 << 20], 19).expect("bomb");
-    bomb[20..24].copy_from_slice(&(body.len() as u32).to_le_bytes());
-    bomb.extend_from_slice(&body);
+    let bomb = bomb_behind(&p0);
     let mut stream = Vec::new();
     stream.extend(chunks(scan, 0, &p0, &payload_checksum(&p0)));
     stream.extend(chunks(scan, 1, &wrong_size, &payload_checksum(&wrong_size)));
@@ -456,12 +471,7 @@ async fn bad_calls_and_bad_frames_are_refused_with_their_status() {
     stream.extend(huge);
     stream.extend(chunks(scan, 5, &p2, &payload_checksum(&p2)));
     let resp = upload(&mut c, &h.token, stream).await.expect("upload");
-    let by_index = |i: u32| {
-        resp.frames
-            .iter()
-            .find(|r| r.frame_index == i)
-            .expect("result")
-    };
+    let by_index = |i: u32| result_of(&resp, i);
     assert_eq!(by_index(0).code, 0);
     assert_eq!(by_index(1).code, Code::InvalidArgument as i32);
     assert!(
@@ -595,11 +605,7 @@ async fn the_header_check_refuses_what_it_can_see_and_stores_the_rest_undecoded(
     let scan = open(&mut c, &h.token, "sweep-header").await;
     let good = frames(2);
     let p0 = codec::encode(&good[0], 1).expect("encode");
-    // A bomb: a header of the sensor's frame over a zstd body of 32 MiB of zeros.
-    let mut bomb = p0[..24].to_vec();
-    let body = zstd::bulk::compress(&vec![0u8; 32 << 20], 19).expect("bomb");
-    bomb[20..24].copy_from_slice(&(body.len() as u32).to_le_bytes());
-    bomb.extend_from_slice(&body);
+    let bomb = bomb_behind(&p0);
     // Bytes flipped inside a compressed block: the device checksummed them as they are.
     let mut flipped = codec::encode(&good[1], 1).expect("encode");
     let mid = flipped.len() / 2;
@@ -611,12 +617,7 @@ async fn the_header_check_refuses_what_it_can_see_and_stores_the_rest_undecoded(
     stream.extend(chunks(scan, 1, &bomb, &payload_checksum(&bomb)));
     stream.extend(chunks(scan, 2, &flipped, &payload_checksum(&flipped)));
     let resp = upload(&mut c, &h.token, stream).await.expect("upload");
-    let by_index = |i: u32| {
-        resp.frames
-            .iter()
-            .find(|r| r.frame_index == i)
-            .expect("result")
-    };
+    let by_index = |i: u32| result_of(&resp, i);
     assert_eq!(by_index(0).code, 0);
     assert_eq!(by_index(1).code, Code::InvalidArgument as i32);
     assert!(
