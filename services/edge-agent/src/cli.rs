@@ -14,7 +14,7 @@ use crate::source::{CaptureLimits, Source, SourceSpec};
 /// Capture a scan and upload it to ingest (spooled first, resumed after outages).
 #[derive(Debug, Clone, clap::Args)]
 pub struct AgentArgs {
-    /// What to capture: sim:PRESET, bundle:DIR or nimbus:HOST[:PORT]. Without it the agent
+    /// What to capture: sim:PRESET, bundle:DIR or nimbus:HOST[:PORT[:RPC_PORT]]. Without it the agent
     /// only uploads the scans its spool still holds.
     #[arg(long)]
     pub source: Option<String>,

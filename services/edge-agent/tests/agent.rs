@@ -433,6 +433,111 @@ async fn a_nimbus_stream_is_captured_and_uploaded() {
     ingest.stop().await.expect("stop");
 }
 
+/// A fake Nimbus JSON-RPC service on `listener`: it answers one request and sends its
+/// request line and body on `seen`.
+async fn fake_rpc(
+    listener: TcpListener,
+    seen: tokio::sync::oneshot::Sender<(String, serde_json::Value)>,
+) {
+    use tokio::io::{AsyncReadExt, AsyncWriteExt};
+    let (mut tcp, _) = listener.accept().await.expect("accept");
+    let mut buf = Vec::new();
+    let mut chunk = [0u8; 4096];
+    // Read the head, then as much body as Content-Length says.
+    let (head, body) = loop {
+        let n = tcp.read(&mut chunk).await.expect("read");
+        assert!(n > 0, "the request ended early");
+        buf.extend_from_slice(&chunk[..n]);
+        let text = String::from_utf8_lossy(&buf).to_string();
+        if let Some((head, body)) = text.split_once("\r\n\r\n") {
+            let length: usize = head
+                .lines()
+                .find_map(|l| l.strip_prefix("Content-Length: "))
+                .and_then(|v| v.trim().parse().ok())
+                .expect("a Content-Length");
+            if body.len() >= length {
+                break (head.to_string(), body[..length].to_string());
+            }
+        }
+    };
+    let reply = r#"{"id":0,"jsonrpc":"2.0","result":{"success":0}}"#;
+    tcp.write_all(
+        format!(
+            "HTTP/1.1 200 OK\r\nContent-Type: application/json\r\nContent-Length: {}\r\n\r\n{reply}",
+            reply.len()
+        )
+        .as_bytes(),
+    )
+    .await
+    .expect("reply");
+    let _ = tcp.shutdown().await;
+    let line = head.lines().next().unwrap_or_default().to_string();
+    let _ = seen.send((line, serde_json::from_str(&body).expect("a JSON body")));
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_agent_asks_the_nimbus_for_raw_images_before_it_reads_them() {
+    use tokio_tungstenite::tungstenite::Message;
+    let (width, height) = (32u32, 24u32);
+    let rpc = TcpListener::bind("127.0.0.1:0").await.expect("bind rpc");
+    let rpc_port = rpc.local_addr().expect("addr").port();
+    let (seen_tx, seen_rx) = tokio::sync::oneshot::channel();
+    let rpc_task = tokio::spawn(fake_rpc(rpc, seen_tx));
+    // The stream sends raw images only once raw mode was asked for; before, it is silent
+    // (a sensor in processed mode would send images the agent refuses).
+    let sensor = TcpListener::bind("127.0.0.1:0").await.expect("bind");
+    let sensor_port = sensor.local_addr().expect("addr").port();
+    let (switched_tx, switched_rx) = tokio::sync::oneshot::channel::<()>();
+    let fake = tokio::spawn(async move {
+        let (tcp, _) = sensor.accept().await.expect("accept");
+        let mut ws = tokio_tungstenite::accept_async(tcp)
+            .await
+            .expect("handshake");
+        switched_rx.await.expect("raw mode asked for");
+        for k in 0..3 {
+            let (b, _) = nimbus_message(width, height, k);
+            ws.send(Message::Binary(b.into())).await.expect("send");
+        }
+        while let Some(Ok(_)) = futures_util::StreamExt::next(&mut ws).await {}
+    });
+    let watcher = tokio::spawn(async move {
+        let seen = seen_rx.await.expect("the request");
+        let _ = switched_tx.send(());
+        seen
+    });
+    let spec =
+        SourceSpec::parse(&format!("nimbus:127.0.0.1:{sensor_port}:{rpc_port}")).expect("spec");
+    let mut source = Source::open(
+        &spec,
+        CaptureLimits {
+            frames: Some(3),
+            seed: 0,
+        },
+    )
+    .await
+    .expect("connect");
+    let described = source.sensor();
+    assert_eq!((described.width, described.height), (width, height));
+    let mut frames = 0;
+    while source.next_frame().await.expect("frame").is_some() {
+        frames += 1;
+    }
+    assert_eq!(frames, 3);
+    let (line, body) = watcher.await.expect("watcher");
+    assert_eq!(line, "POST /jsonrpc HTTP/1.1");
+    assert_eq!(
+        body,
+        serde_json::json!({
+            "method": "setParameter",
+            "params": {"component": "preprocessing", "ID": 0, "param": [1]},
+            "jsonrpc": "2.0",
+            "id": 0
+        })
+    );
+    rpc_task.await.expect("rpc");
+    fake.abort();
+}
+
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn the_agent_uploads_over_tls_to_a_service_it_trusts() {
     let dir = tempfile::tempdir().expect("tmp");

@@ -11,7 +11,7 @@ use std::path::PathBuf;
 use nirf_tof::{Pose, TapFrame};
 
 pub use bundle::BundleSource;
-pub use nimbus::{NimbusHeader, NimbusSource, parse_nimbus_message};
+pub use nimbus::{NimbusHeader, NimbusSource, parse_nimbus_message, switch_to_raw_mode};
 pub use sim::SimSource;
 
 /// The sensor as the agent declares it when it opens a scan.
@@ -64,7 +64,7 @@ pub struct CapturedFrame {
 pub enum SourceError {
     /// The `--source` text is not one the agent knows.
     #[error(
-        "source {0:?}: expected sim:PRESET (axon20, axon30, axon40, mix4, fold4, tv65), bundle:DIR or nimbus:HOST[:PORT]"
+        "source {0:?}: expected sim:PRESET (axon20, axon30, axon40, mix4, fold4, tv65), bundle:DIR or nimbus:HOST[:PORT[:RPC_PORT]]"
     )]
     Spec(String),
     /// A bundle could not be read.
@@ -116,17 +116,21 @@ pub enum SourceSpec {
         /// The bundle.
         path: PathBuf,
     },
-    /// `nimbus:HOST[:PORT]`: a Nimbus 3D's stream at `ws://HOST:PORT/stream` (port 8080 by default).
+    /// `nimbus:HOST[:PORT[:RPC_PORT]]`: a Nimbus 3D's stream at `ws://HOST:PORT/stream` (port
+    /// 8080 by default), switched to raw mode through its JSON-RPC service at
+    /// `http://HOST:RPC_PORT/jsonrpc` (port 8383 by default) first.
     Nimbus {
         /// Host name or address.
         host: String,
         /// Websocket port.
         port: u16,
+        /// JSON-RPC port.
+        rpc_port: u16,
     },
 }
 
 impl SourceSpec {
-    /// Parses `sim:PRESET`, `bundle:DIR` or `nimbus:HOST[:PORT]`.
+    /// Parses `sim:PRESET`, `bundle:DIR` or `nimbus:HOST[:PORT[:RPC_PORT]]`.
     pub fn parse(text: &str) -> Result<Self, SourceError> {
         let bad = || SourceError::Spec(text.into());
         let (kind, rest) = text.split_once(':').ok_or_else(bad)?;
@@ -142,17 +146,22 @@ impl SourceSpec {
             }
             "bundle" => Ok(Self::Bundle { path: rest.into() }),
             "nimbus" => {
-                let (host, port) = match rest.rsplit_once(':') {
-                    Some((h, p)) => match p.parse::<u16>() {
-                        Ok(port) if port > 0 => (h.to_string(), port),
-                        _ => return Err(bad()),
+                let parts: Vec<&str> = rest.split(':').collect();
+                let port_at = |k: usize, default: u16| match parts.get(k) {
+                    None => Ok(default),
+                    Some(p) => match p.parse::<u16>() {
+                        Ok(port) if port > 0 => Ok(port),
+                        _ => Err(bad()),
                     },
-                    None => (rest.to_string(), 8080),
                 };
-                if host.is_empty() {
+                if parts.len() > 3 || parts[0].is_empty() {
                     return Err(bad());
                 }
-                Ok(Self::Nimbus { host, port })
+                Ok(Self::Nimbus {
+                    host: parts[0].to_string(),
+                    port: port_at(1, 8080)?,
+                    rpc_port: port_at(2, 8383)?,
+                })
             }
             _ => Err(bad()),
         }
@@ -163,7 +172,11 @@ impl SourceSpec {
         match self {
             Self::Sim { preset } => format!("sim:{preset}"),
             Self::Bundle { path } => format!("bundle:{}", path.display()),
-            Self::Nimbus { host, port } => format!("nimbus:{host}:{port}"),
+            Self::Nimbus {
+                host,
+                port,
+                rpc_port,
+            } => format!("nimbus:{host}:{port}:{rpc_port}"),
         }
     }
 }
@@ -198,9 +211,18 @@ impl Source {
                 limits.seed,
             )?),
             SourceSpec::Bundle { path } => Self::Bundle(BundleSource::open(path, limits.frames)?),
-            SourceSpec::Nimbus { host, port } => Self::Nimbus(Box::new(
-                NimbusSource::connect(&format!("ws://{host}:{port}/stream"), limits.frames).await?,
-            )),
+            SourceSpec::Nimbus {
+                host,
+                port,
+                rpc_port,
+            } => {
+                let rpc = format!("{host}:{rpc_port}");
+                switch_to_raw_mode(&rpc).await;
+                Self::Nimbus(Box::new(
+                    NimbusSource::connect(&format!("ws://{host}:{port}/stream"), limits.frames)
+                        .await?,
+                ))
+            }
         })
     }
 
@@ -263,14 +285,24 @@ mod tests {
             SourceSpec::parse("nimbus:10.0.0.7").expect("nimbus"),
             SourceSpec::Nimbus {
                 host: "10.0.0.7".into(),
-                port: 8080
+                port: 8080,
+                rpc_port: 8383
             }
         );
         assert_eq!(
             SourceSpec::parse("nimbus:pi.local:9000").expect("nimbus port"),
             SourceSpec::Nimbus {
                 host: "pi.local".into(),
-                port: 9000
+                port: 9000,
+                rpc_port: 8383
+            }
+        );
+        assert_eq!(
+            SourceSpec::parse("nimbus:pi.local:9000:9383").expect("nimbus ports"),
+            SourceSpec::Nimbus {
+                host: "pi.local".into(),
+                port: 9000,
+                rpc_port: 9383
             }
         );
         for bad in [
@@ -278,6 +310,9 @@ mod tests {
             "webcam:0",
             "bundle:",
             "nimbus:host:0",
+            "nimbus:host:8080:0",
+            "nimbus:host:1:2:3",
+            "nimbus::8080",
             "axon40",
         ] {
             let err = SourceSpec::parse(bad).expect_err(bad);

@@ -9,7 +9,8 @@
 //! taps `h(0), h(pi/2), h(pi), h(3pi/2)`; the pixels under the header carry no measurement and
 //! are marked saturated (full scale), which every later stage reads as invalid. Processed
 //! images (amplitude and distance) carry no taps and are refused with the way to switch the
-//! sensor to raw mode.
+//! sensor to raw mode. Before it connects, the agent asks the sensor for raw images through
+//! its JSON-RPC service ([`switch_to_raw_mode`]).
 
 use std::time::{Duration, Instant};
 
@@ -107,8 +108,10 @@ pub fn parse_nimbus_message(buf: &[u8]) -> Result<NimbusImage, String> {
     if image_type != IMAGE_TYPE_RAW {
         return Err(format!(
             "image type {image_type} (processed amplitude and distance), but the agent needs raw \
-             taps (type 1): switch the sensor to raw mode (NimbusClient.enaRawMode(True), or \
-             JSON-RPC setParameter on component \"preprocessing\", ID 0, param [1])"
+             taps (type 1), and asking for them failed (see the log): give the sensor's JSON-RPC \
+             port as nimbus:HOST:PORT:RPC_PORT, or switch it to raw mode yourself \
+             (NimbusClient.enaRawMode(True), or JSON-RPC setParameter on component \
+             \"preprocessing\", ID 0, param [1])"
         ));
     }
     if sequences < 4 {
@@ -156,6 +159,67 @@ pub fn parse_nimbus_message(buf: &[u8]) -> Result<NimbusImage, String> {
         },
         clamped,
     })
+}
+
+/// How long the JSON-RPC call that switches raw mode on may take.
+const RPC_TIMEOUT: Duration = Duration::from_secs(2);
+
+/// The JSON-RPC request that switches the sensor's stream to raw images (`NimbusClient.py`'s
+/// `enaRawMode(True)`: parameter 0 of the `preprocessing` component set to 1).
+pub const RAW_MODE_REQUEST: &str = r#"{"method":"setParameter","params":{"component":"preprocessing","ID":0,"param":[1]},"jsonrpc":"2.0","id":0}"#;
+
+/// Asks the sensor's JSON-RPC service at `addr` (`HOST:PORT`) to stream raw images, as
+/// `NimbusClient.py`'s `enaRawMode(True)` does. A sensor that cannot be asked (no such
+/// service, an error reply) is logged and left as it is: its stream then says whether it is
+/// raw, and processed images are refused with the reason.
+pub async fn switch_to_raw_mode(addr: &str) {
+    match tokio::time::timeout(RPC_TIMEOUT, post_raw_mode(addr)).await {
+        Ok(Ok(reply)) => tracing::info!(rpc = addr, %reply, "sensor switched to raw mode"),
+        Ok(Err(reason)) => {
+            tracing::warn!(rpc = addr, %reason, "could not switch the sensor to raw mode")
+        }
+        Err(_) => tracing::warn!(
+            rpc = addr,
+            "could not switch the sensor to raw mode: no reply within 2 s"
+        ),
+    }
+}
+
+/// One HTTP/1.1 POST of [`RAW_MODE_REQUEST`] to `http://addr/jsonrpc`; the reply's
+/// `result`, or why there is none.
+async fn post_raw_mode(addr: &str) -> Result<String, String> {
+    use tokio::io::{AsyncReadExt, AsyncWriteExt};
+    let mut tcp = tokio::net::TcpStream::connect(addr)
+        .await
+        .map_err(|e| format!("connecting: {e}"))?;
+    let request = format!(
+        "POST /jsonrpc HTTP/1.1\r\nHost: {addr}\r\nContent-Type: application/json\r\nContent-Length: {}\r\nConnection: close\r\n\r\n{RAW_MODE_REQUEST}",
+        RAW_MODE_REQUEST.len()
+    );
+    tcp.write_all(request.as_bytes())
+        .await
+        .map_err(|e| format!("sending: {e}"))?;
+    let mut reply = Vec::new();
+    tcp.take(64 << 10)
+        .read_to_end(&mut reply)
+        .await
+        .map_err(|e| format!("reading the reply: {e}"))?;
+    let text = String::from_utf8_lossy(&reply);
+    let (head, body) = text
+        .split_once("\r\n\r\n")
+        .ok_or_else(|| "the reply has no HTTP header".to_string())?;
+    let status = head.lines().next().unwrap_or_default();
+    if status.split_whitespace().nth(1) != Some("200") {
+        return Err(format!("the reply is {status:?}"));
+    }
+    let json: serde_json::Value =
+        serde_json::from_str(body.trim()).map_err(|e| format!("the reply is not JSON-RPC: {e}"))?;
+    if let Some(error) = json.get("error") {
+        return Err(format!("the sensor answered with an error: {error}"));
+    }
+    json.get("result")
+        .map(ToString::to_string)
+        .ok_or_else(|| format!("the reply has no result: {json}"))
 }
 
 type WsStream =
