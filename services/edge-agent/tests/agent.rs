@@ -417,9 +417,12 @@ async fn a_nimbus_stream_is_captured_and_uploaded() {
             }
         }
         assert!(row.pose.is_none());
-        if k > 0 {
-            assert!(row.time_s >= rows[k - 1].time_s, "times do not go back");
-        }
+        // The sensor's clock: its frame counter (k) at its 30 frames per second.
+        assert!(
+            (row.time_s - k as f64 / 30.0).abs() < 1e-6,
+            "frame {k} at {} s",
+            row.time_s
+        );
     }
     check_stored(
         &ingest,

@@ -10,7 +10,8 @@
 //! are marked saturated (full scale), which every later stage reads as invalid. Processed
 //! images (amplitude and distance) carry no taps and are refused with the way to switch the
 //! sensor to raw mode. Before it connects, the agent asks the sensor for raw images through
-//! its JSON-RPC service ([`switch_to_raw_mode`]).
+//! its JSON-RPC service ([`switch_to_raw_mode`]). Frame times come from the header's frame
+//! counter and rate where it has them ([`FrameClock`]).
 
 use std::time::{Duration, Instant};
 
@@ -222,6 +223,60 @@ async fn post_raw_mode(addr: &str) -> Result<String, String> {
         .ok_or_else(|| format!("the reply has no result: {json}"))
 }
 
+/// Frame times of a stream: from the sensor's frame counter and frame rate when the header
+/// carries both (the sensor's own clock, free of the network's jitter), else from when the
+/// image arrived; never going back.
+#[derive(Debug, Clone)]
+pub struct FrameClock {
+    started: Instant,
+    first_counter: Option<u32>,
+    last_s: f64,
+}
+
+impl FrameClock {
+    /// A clock whose time 0 is now.
+    pub fn new() -> Self {
+        Self {
+            started: Instant::now(),
+            first_counter: None,
+            last_s: 0.0,
+        }
+    }
+
+    /// The time of the scan's `index`-th image, seconds since the first.
+    pub fn time_of(&mut self, index: u32, header: &NimbusHeader) -> f64 {
+        let rate = header.fps.filter(|f| f.is_finite() && *f > 0.0);
+        if index == 0 {
+            self.started = Instant::now();
+            self.first_counter = header.frame_counter.filter(|_| rate.is_some());
+            self.last_s = 0.0;
+            return 0.0;
+        }
+        let counted = match (self.first_counter, header.frame_counter, rate) {
+            (Some(first), Some(c), Some(fps)) if c >= first => {
+                Some(f64::from(c - first) / f64::from(fps))
+            }
+            _ => None,
+        };
+        // A counter that restarts (the sensor reconfigured) falls back to arrival times.
+        let t = match counted {
+            Some(t) if t >= self.last_s => t,
+            _ => {
+                self.first_counter = None;
+                self.started.elapsed().as_secs_f64()
+            }
+        };
+        self.last_s = t.max(self.last_s);
+        self.last_s
+    }
+}
+
+impl Default for FrameClock {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
 type WsStream =
     tokio_tungstenite::WebSocketStream<tokio_tungstenite::MaybeTlsStream<tokio::net::TcpStream>>;
 
@@ -232,7 +287,7 @@ pub struct NimbusSource {
     frames: u32,
     next: u32,
     messages: u64,
-    started: Instant,
+    clock: FrameClock,
     pending: Option<NimbusImage>,
     width: u32,
     height: u32,
@@ -259,7 +314,7 @@ impl NimbusSource {
             frames: frames.unwrap_or(120).max(1),
             next: 0,
             messages: 0,
-            started: Instant::now(),
+            clock: FrameClock::new(),
             pending: None,
             width: 0,
             height: 0,
@@ -268,7 +323,6 @@ impl NimbusSource {
             .read_image()
             .await?
             .ok_or_else(|| stream_err("the stream closed before its first image".into()))?;
-        source.started = Instant::now();
         source.width = first.taps.width;
         source.height = first.taps.height;
         source.pending = Some(first);
@@ -364,11 +418,7 @@ impl NimbusSource {
         self.next += 1;
         Ok(Some(CapturedFrame {
             index,
-            time_s: if index == 0 {
-                0.0
-            } else {
-                self.started.elapsed().as_secs_f64()
-            },
+            time_s: self.clock.time_of(index, &image.header),
             pose: None,
             taps: image.taps,
         }))
@@ -410,6 +460,35 @@ mod tests {
             buf[4 * i..4 * i + 4].copy_from_slice(&h.to_le_bytes());
         }
         buf
+    }
+
+    #[test]
+    fn frame_times_follow_the_sensors_counter_and_never_go_back() {
+        let header = |counter: Option<u32>, fps: Option<f32>| NimbusHeader {
+            version: 1.0,
+            header_bytes: 64,
+            image_type: IMAGE_TYPE_RAW,
+            width: 4,
+            height: 4,
+            sequences: 4,
+            fps,
+            frame_counter: counter,
+        };
+        let mut clock = FrameClock::new();
+        assert_eq!(clock.time_of(0, &header(Some(100), Some(30.0))), 0.0);
+        let t1 = clock.time_of(1, &header(Some(101), Some(30.0)));
+        assert!((t1 - 1.0 / 30.0).abs() < 1e-9, "{t1}");
+        // A dropped image shows as a gap in the counter.
+        let t2 = clock.time_of(2, &header(Some(103), Some(30.0)));
+        assert!((t2 - 0.1).abs() < 1e-9, "{t2}");
+        // A counter that restarts falls back to arrival time, which is not before t2.
+        let t3 = clock.time_of(3, &header(Some(0), Some(30.0)));
+        assert!(t3 >= t2, "{t3} < {t2}");
+        // Without a rate the counter says nothing: arrival times, from 0.
+        let mut clock = FrameClock::new();
+        assert_eq!(clock.time_of(0, &header(Some(5), None)), 0.0);
+        let t = clock.time_of(1, &header(Some(6), None));
+        assert!((0.0..1.0).contains(&t), "{t}");
     }
 
     #[test]
