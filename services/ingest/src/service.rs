@@ -98,10 +98,16 @@ struct PendingFrame {
 struct Placed {
     /// Its place among the stream's results.
     slot: usize,
-    index: u32,
     record: FrameRecord,
     size: u64,
     started: Instant,
+}
+
+impl Placed {
+    /// The frame's index (checked against the scan's limit when its first chunk came).
+    fn index(&self) -> u32 {
+        self.record.frame_index as u32
+    }
 }
 
 impl IngestService {
@@ -196,7 +202,6 @@ impl IngestService {
                 results.push(None);
                 batch.push(Placed {
                     slot,
-                    index: record.frame_index as u32,
                     record,
                     size,
                     started,
@@ -224,7 +229,7 @@ impl IngestService {
             Err(e) => {
                 let status = store_status(e);
                 for f in &placed {
-                    results[f.slot] = Some(self.refused(scan_id, f.index, &status));
+                    results[f.slot] = Some(self.refused(scan_id, f.index(), &status));
                 }
                 return;
             }
@@ -246,7 +251,7 @@ impl IngestService {
                         );
                     }
                     FrameResult {
-                        frame_index: f.index,
+                        frame_index: f.index(),
                         code: 0,
                         message: String::new(),
                         duplicate,
@@ -254,10 +259,10 @@ impl IngestService {
                 }
                 Err(nirf_store::StoreError::Conflict(msg)) => self.refused(
                     scan_id,
-                    f.index,
-                    &Status::already_exists(format!("frame {}: {msg}", f.index)),
+                    f.index(),
+                    &Status::already_exists(format!("frame {}: {msg}", f.index())),
                 ),
-                Err(e) => self.refused(scan_id, f.index, &store_status(e)),
+                Err(e) => self.refused(scan_id, f.index(), &store_status(e)),
             };
             results[f.slot] = Some(result);
         }
