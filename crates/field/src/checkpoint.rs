@@ -15,7 +15,8 @@ use crate::scan::FieldLayout;
 use crate::slab::ScreenSlab;
 
 /// The checkpoint format this crate writes and reads.
-pub const CHECKPOINT_FORMAT: &str = "nirf-field/1";
+/// Version 2 added the shared specular lobe and the per-cell specular strength.
+pub const CHECKPOINT_FORMAT: &str = "nirf-field/2";
 /// The weights file in a checkpoint directory.
 pub const WEIGHTS_FILE: &str = "field.bpk";
 /// The description file in a checkpoint directory.

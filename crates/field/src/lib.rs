@@ -11,6 +11,8 @@
 //! - [`screen_prompt`]: an operator's point or corners marking the screen, placed in the world;
 //! - [`model`]: the field (voxel features, reflectance MLPs, per-frame time codes);
 //! - [`outline_align`]: poses turned so that the screen's projection meets its outline;
+//! - [`pose_init`]: poses from the screen's plane and outline, for bundles without any;
+//! - [`pose_refine`]: per-frame se(3) pose corrections trained with the field;
 //! - [`render`]: rays through the field composited into phase outputs;
 //! - [`training`]: the loss and the optimiser loop;
 //! - [`query`]: the field along any ray, for the detector;
@@ -27,6 +29,8 @@ pub mod device;
 pub mod error;
 pub mod model;
 pub mod outline_align;
+pub mod pose_init;
+pub mod pose_refine;
 pub mod quality;
 pub mod query;
 pub mod render;
@@ -60,6 +64,7 @@ mod density_tests {
                 z_index: 5.0,
                 raw_opacity: 2.0,
             }),
+            lobe: None,
         };
         let layout = FieldLayout {
             grid: GridPlacement {

@@ -4,6 +4,14 @@
 //!
 //! Channel 0 of the grid is raw opacity (so the density grid can be exported as it is); the
 //! other channels, with the view direction's encoding, feed the reflectance MLPs.
+//!
+//! A screen's own reflectance is sharper in direction than a small MLP over a few octaves
+//! of the direction can follow: its specular lobes, streaks and spots are a few
+//! thousandths of a slope wide (a streak panel's streak is 3 pixels across). They are the
+//! same lobe over the whole panel, seen at each pixel's own slope, so the field carries one
+//! learnt lobe over the view direction's slopes (a 2-D grid, bilinear) and a per-cell
+//! specular strength: `L_r = L_mlp + softplus(strength) * softplus(lobe(slope))`. Every
+//! pixel of every frame samples the lobe, so it is learnt from the whole scan at once.
 
 use burn::module::{Module, Param};
 use burn::nn::{Linear, LinearConfig};
@@ -32,6 +40,44 @@ pub struct FieldConfig {
     pub empty_raw_opacity: f32,
     /// The screen surface the field starts from, if known (it is: the slab is fitted to it).
     pub surface: Option<SurfacePrior>,
+    /// The shared specular lobe over view slopes; `None`: reflectance from the MLPs alone.
+    #[serde(default)]
+    pub lobe: Option<LobeConfig>,
+}
+
+/// The shared specular lobe's grid over the view direction's slopes `(-d_x / d_z, -d_y /
+/// d_z)` in the slab's frame (0 is head-on).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct LobeConfig {
+    /// Cells along each slope axis (at least 2).
+    pub cells: usize,
+    /// The grid spans slopes in `[-max_slope, max_slope]` on both axes; beyond, the lobe is
+    /// its edge value.
+    pub max_slope: f64,
+}
+
+impl LobeConfig {
+    /// The four cells around `slope` and their bilinear weights.
+    pub fn corners(&self, slope: [f32; 2]) -> [(usize, f32); 4] {
+        let n = self.cells.max(2);
+        let step = 2.0 * self.max_slope / (n - 1) as f64;
+        let mut base = [0usize; 2];
+        let mut frac = [0f32; 2];
+        for a in 0..2 {
+            let g =
+                ((f64::from(slope[a]) + self.max_slope) / step).clamp(0.0, (n - 1) as f64 - 1e-6);
+            let b = (g.floor() as usize).min(n - 2);
+            base[a] = b;
+            frac[a] = (g - b as f64) as f32;
+        }
+        let idx = |i: usize, j: usize| (base[0] + i) + n * (base[1] + j);
+        [
+            (idx(0, 0), (1.0 - frac[0]) * (1.0 - frac[1])),
+            (idx(1, 0), frac[0] * (1.0 - frac[1])),
+            (idx(0, 1), (1.0 - frac[0]) * frac[1]),
+            (idx(1, 1), frac[0] * frac[1]),
+        ]
+    }
 }
 
 /// A partially opaque sheet the density grid starts with: the screen's surface found in the
@@ -62,8 +108,7 @@ impl FieldConfig {
     /// lobes of the screen are shaped in them.
     pub fn encode_dir(&self, d: [f32; 3], out: &mut Vec<f32>) {
         out.extend_from_slice(&d);
-        let cz = d[2].abs().max(0.05);
-        let (ax, ay) = (-d[0] / cz, -d[1] / cz);
+        let [ax, ay] = Self::slopes(d);
         for k in 0..self.dir_octaves {
             let f = std::f32::consts::PI * (1u32 << k) as f32;
             out.extend_from_slice(&[
@@ -73,6 +118,13 @@ impl FieldConfig {
                 (f * ay).cos(),
             ]);
         }
+    }
+
+    /// The slopes of a unit local-frame direction `d` against the screen's normal, as
+    /// [`Self::encode_dir`] and the lobe take them.
+    pub fn slopes(d: [f32; 3]) -> [f32; 2] {
+        let cz = d[2].abs().max(0.05);
+        [-d[0] / cz, -d[1] / cz]
     }
 
     /// Builds a field with small random weights drawn from `seed` (the grid and time codes
@@ -97,6 +149,7 @@ impl FieldConfig {
                 grid.push(0.05 * rng.normal() as f32);
             }
         }
+        let lobe_cells = self.lobe.map_or(1, |l| l.cells.max(2).pow(2));
         let frames = self.frames.max(1);
         let codes: Vec<f32> = (0..frames * self.time_code)
             .map(|_| 0.1 * rng.normal() as f32)
@@ -108,6 +161,9 @@ impl FieldConfig {
                 device,
             )),
             log_scale: Param::from_tensor(Tensor::zeros([1], device)),
+            // softplus(-6) = 0.0025: the lobe starts dark and grows where the data are bright.
+            lobe: Param::from_tensor(Tensor::full([lobe_cells, 1], -6.0, device)),
+            specular: Param::from_tensor(Tensor::zeros([cells, 1], device)),
             static_hidden: LinearConfig::new(c - 1 + e, self.hidden).init(device),
             static_out: LinearConfig::new(self.hidden, 1).init(device),
             dyn_hidden: LinearConfig::new(c - 1 + e + self.time_code, self.hidden).init(device),
@@ -125,6 +181,11 @@ pub struct NirfField {
     pub time_codes: Param<Tensor<2>>,
     /// Log of the global return scale (illumination over gain, in training units), `[1]`.
     pub log_scale: Param<Tensor<1>>,
+    /// The shared specular lobe, raw (softplus gives it), over the slope grid of
+    /// [`LobeConfig`], x fastest, `[cells^2, 1]` (`[1, 1]` without a lobe).
+    pub lobe: Param<Tensor<2>>,
+    /// Raw specular strength per grid cell (softplus gives it), `[cells, 1]`.
+    pub specular: Param<Tensor<2>>,
     /// Static reflectance MLP, first layer.
     pub static_hidden: Linear,
     /// Static reflectance MLP, output (reflectance).

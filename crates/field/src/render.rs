@@ -10,7 +10,7 @@
 //! round-trip path `2 s_k` setting the phase. `P1 = Re P`, `P2 = Im P`.
 
 use burn::prelude::*;
-use burn::tensor::TensorData;
+use burn::tensor::{TensorData, activation};
 use nirf_tof::phasor::SPEED_OF_LIGHT_M_S;
 use nirf_tof::seeded_rng::SeededRng;
 use serde::{Deserialize, Serialize};
@@ -50,6 +50,15 @@ impl RayBatch {
         self.t_near.push(t_near);
         self.t_far.push(t_far);
         self.frame.push(frame);
+    }
+
+    /// Appends every ray of `other`.
+    pub fn extend(&mut self, other: &RayBatch) {
+        self.origins.extend_from_slice(&other.origins);
+        self.dirs.extend_from_slice(&other.dirs);
+        self.t_near.extend_from_slice(&other.t_near);
+        self.t_far.extend_from_slice(&other.t_far);
+        self.frame.extend_from_slice(&other.frame);
     }
 
     /// The rays at `indices`.
@@ -111,6 +120,17 @@ pub struct RenderedRays {
     pub blend: Tensor<2>,
 }
 
+/// Small corrections of the rays' poses (pose refinement), one per ray, as tensors that
+/// may carry gradients: each ray's origin moves by `translation` and its direction turns by
+/// the rotation vector `rotation` about the origin (first order, `d + rotation x d`).
+#[derive(Debug, Clone)]
+pub struct RayShift {
+    /// Rotation vectors, local frame, radians, `[rays, 3]`.
+    pub rotation: Tensor<2>,
+    /// Translations, local metres, `[rays, 3]`.
+    pub translation: Tensor<2>,
+}
+
 /// Renders `rays` through `field`. With `jitter`, samples are stratified at random within
 /// their bins (training); without, they sit at bin centres.
 pub fn render(
@@ -122,10 +142,36 @@ pub fn render(
     jitter: Option<&mut SeededRng>,
     device: &Device,
 ) -> RenderedRays {
+    render_shifted(field, config, grid, sampling, rays, None, jitter, device)
+}
+
+/// The host values of a tensor of `f32`s (empty when it holds another type).
+fn host_values<const D: usize>(t: &Tensor<D>) -> Vec<f32> {
+    t.clone()
+        .into_data()
+        .try_to_vec::<f32>()
+        .unwrap_or_default()
+}
+
+/// [`render`] with each ray moved by `shift`: the samples' grid coordinates then carry the
+/// gradient of the loss with respect to the shift, so that poses can be refined with the
+/// field. The sample distances, and so the phase and the inverse-square falloff, stay those
+/// of the unshifted ray (millimetres of shift change them by parts in a thousand).
+#[allow(clippy::too_many_arguments)]
+pub fn render_shifted(
+    field: &NirfField,
+    config: &FieldConfig,
+    grid: &GridPlacement,
+    sampling: &Sampling,
+    rays: &RayBatch,
+    shift: Option<&RayShift>,
+    jitter: Option<&mut SeededRng>,
+    device: &Device,
+) -> RenderedRays {
     let r = rays.len();
     let s = sampling.samples;
     let n = r * s;
-    // Sample distances, positions and grid coordinates on the host: they carry no gradient.
+    // Sample distances on the host: they carry no gradient.
     let mut t = Vec::with_capacity(n);
     let mut delta = Vec::with_capacity(r);
     let mut jitter = jitter;
@@ -141,23 +187,63 @@ pub fn render(
             t.push(t0 + (k as f32 + u) * step);
         }
     }
+    // The rays as shifted (their host values; the tensors come back below for gradients).
+    let (origins, ray_dirs) = match shift {
+        None => (rays.origins.clone(), rays.dirs.clone()),
+        Some(sh) => {
+            let (w, tr) = (host_values(&sh.rotation), host_values(&sh.translation));
+            let mut o = rays.origins.clone();
+            let mut d = rays.dirs.clone();
+            if w.len() == 3 * r && tr.len() == 3 * r {
+                for i in 0..r {
+                    let (wi, di) = (&w[3 * i..3 * i + 3], &rays.dirs[3 * i..3 * i + 3]);
+                    let cross = [
+                        wi[1] * di[2] - wi[2] * di[1],
+                        wi[2] * di[0] - wi[0] * di[2],
+                        wi[0] * di[1] - wi[1] * di[0],
+                    ];
+                    for a in 0..3 {
+                        o[3 * i + a] += tr[3 * i + a];
+                        d[3 * i + a] += cross[a];
+                    }
+                }
+            }
+            (o, d)
+        }
+    };
     let [nx, ny, nz] = config.grid;
     let mut corner_index = Vec::with_capacity(n * 8);
     let mut corner_weight = Vec::with_capacity(n * 8);
+    // With a shift: each sample's fractional grid coordinates, its position, and per axis
+    // 1 / cell where the coordinate was not clamped (0 where it was: no gradient there).
+    let shifted = shift.is_some();
+    let mut fracs = Vec::with_capacity(if shifted { n * 3 } else { 0 });
+    let mut positions = Vec::with_capacity(if shifted { n * 3 } else { 0 });
+    let mut inv_cell = Vec::with_capacity(if shifted { n * 3 } else { 0 });
     for i in 0..r {
-        let o = &rays.origins[3 * i..3 * i + 3];
-        let d = &rays.dirs[3 * i..3 * i + 3];
+        let o = &origins[3 * i..3 * i + 3];
+        let d = &ray_dirs[3 * i..3 * i + 3];
         for k in 0..s {
             let tk = t[i * s + k];
             let mut base = [0usize; 3];
             let mut frac = [0f32; 3];
             for a in 0..3 {
-                let p = f64::from(o[a] + d[a] * tk);
-                let g = ((p - grid.min[a]) / grid.cell[a] - 0.5)
-                    .clamp(0.0, (config.grid[a] - 1) as f64 - 1e-4);
+                let pf = o[a] + d[a] * tk;
+                let p = f64::from(pf);
+                let raw = (p - grid.min[a]) / grid.cell[a] - 0.5;
+                let g = raw.clamp(0.0, (config.grid[a] - 1) as f64 - 1e-4);
                 let b = (g.floor() as usize).min(config.grid[a] - 2);
                 base[a] = b;
                 frac[a] = (g - b as f64) as f32;
+                if shifted {
+                    fracs.push(frac[a]);
+                    positions.push(pf);
+                    inv_cell.push(if raw == g {
+                        (1.0 / grid.cell[a]) as f32
+                    } else {
+                        0.0
+                    });
+                }
             }
             for corner in 0..8 {
                 let (cx, cy, cz) = (corner & 1, (corner >> 1) & 1, (corner >> 2) & 1);
@@ -165,22 +251,44 @@ pub fn render(
                 debug_assert!(idx < nx * ny * nz);
                 let w = |f: f32, c: usize| if c == 1 { f } else { 1.0 - f };
                 corner_index.push(idx as i64);
-                corner_weight.push(w(frac[0], cx) * w(frac[1], cy) * w(frac[2], cz));
+                if !shifted {
+                    corner_weight.push(w(frac[0], cx) * w(frac[1], cy) * w(frac[2], cz));
+                }
             }
         }
     }
+    let weight = match shift {
+        None => Tensor::<3>::from_data(TensorData::new(corner_weight, [n, 8, 1]), device),
+        Some(sh) => {
+            shifted_corner_weights(sh, rays, &t, (fracs, positions, inv_cell), [r, s], device)
+        }
+    };
     let c = config.features;
     let index = Tensor::<1, Int>::from_data(TensorData::new(corner_index, [n * 8]), device);
-    let weight = Tensor::<3>::from_data(TensorData::new(corner_weight, [n, 8, 1]), device);
-    let features = (field.grid.val().select(0, index).reshape([n, 8, c]) * weight)
+    // With a lobe, the specular strength rides along as one more channel of the one lookup.
+    let (table, width) = match config.lobe {
+        Some(_) => (
+            Tensor::cat(vec![field.grid.val(), field.specular.val()], 1),
+            c + 1,
+        ),
+        None => (field.grid.val(), c),
+    };
+    let looked_up = (table.select(0, index).reshape([n, 8, width]) * weight)
         .sum_dim(1)
-        .reshape([n, c]);
+        .reshape([n, width]);
+    let (features, strength) = match config.lobe {
+        Some(_) => (
+            looked_up.clone().narrow(1, 0, c),
+            Some(looked_up.narrow(1, c, 1).reshape([n])),
+        ),
+        None => (looked_up, None),
+    };
     // View directions and time codes, per ray, repeated per sample.
     let e = config.dir_encoding_len();
     let mut enc = Vec::with_capacity(r * e);
     for i in 0..r {
         config.encode_dir(
-            [rays.dirs[3 * i], rays.dirs[3 * i + 1], rays.dirs[3 * i + 2]],
+            [ray_dirs[3 * i], ray_dirs[3 * i + 1], ray_dirs[3 * i + 2]],
             &mut enc,
         );
     }
@@ -197,7 +305,28 @@ pub fn render(
         .reshape([n, tc]);
     let out = field.decode(features, dirs, codes, sampling.sigma_scale);
     let sigma = out.sigma.reshape([r, s]);
-    let reflectance = out.reflectance.reshape([r, s]);
+    let mut reflectance = out.reflectance.reshape([r, s]);
+    if let (Some(lobe), Some(strength)) = (config.lobe, strength) {
+        // The lobe at each ray's slope (one bilinear lookup per ray), times each sample's
+        // specular strength.
+        let mut lobe_index = Vec::with_capacity(r * 4);
+        let mut lobe_weight = Vec::with_capacity(r * 4);
+        for i in 0..r {
+            let slope =
+                FieldConfig::slopes([ray_dirs[3 * i], ray_dirs[3 * i + 1], ray_dirs[3 * i + 2]]);
+            for (idx, w) in lobe.corners(slope) {
+                lobe_index.push(idx as i64);
+                lobe_weight.push(w);
+            }
+        }
+        let index = Tensor::<1, Int>::from_data(TensorData::new(lobe_index, [r * 4]), device);
+        let weight = Tensor::<2>::from_data(TensorData::new(lobe_weight, [r, 4]), device);
+        let at_ray = (activation::softplus(field.lobe.val().select(0, index).reshape([r, 4]), 1.0)
+            * weight)
+            .sum_dim(1);
+        let specular = activation::softplus(strength.reshape([r, s]), 1.0) * at_ray;
+        reflectance = reflectance + specular;
+    }
     let blend = out.blend.reshape([r, s]);
 
     let delta_t = Tensor::<2>::from_data(TensorData::new(delta, [r, 1]), device);
@@ -233,4 +362,56 @@ pub fn render(
         reflectance,
         blend,
     }
+}
+
+/// The trilinear corner weights of shifted samples, `[rays * samples, 8, 1]`, as tensors
+/// through which the loss reaches the shift: each fractional coordinate is its host value
+/// plus `(p - p_host) / cell`, which is zero in value and carries `d p / d shift`.
+///
+/// `host` holds, per sample and axis (`[rays * samples * 3]` each): the fractional
+/// coordinate, the shifted position, and `1 / cell` (0 where the coordinate was clamped).
+fn shifted_corner_weights(
+    shift: &RayShift,
+    rays: &RayBatch,
+    t: &[f32],
+    host: (Vec<f32>, Vec<f32>, Vec<f32>),
+    [r, s]: [usize; 2],
+    device: &Device,
+) -> Tensor<3> {
+    let n = r * s;
+    let (fracs, positions, inv_cell) = host;
+    let o = Tensor::<2>::from_data(TensorData::new(rays.origins.clone(), [r, 3]), device);
+    let d = Tensor::<2>::from_data(TensorData::new(rays.dirs.clone(), [r, 3]), device);
+    // w x d, with the columns rolled: (w_y d_z - w_z d_y, w_z d_x - w_x d_z, w_x d_y - w_y d_x).
+    let roll = |k: [i64; 3]| Tensor::<1, Int>::from_data(TensorData::new(k.to_vec(), [3]), device);
+    let w = shift.rotation.clone();
+    let cross = w.clone().select(1, roll([1, 2, 0])) * d.clone().select(1, roll([2, 0, 1]))
+        - w.select(1, roll([2, 0, 1])) * d.clone().select(1, roll([1, 2, 0]));
+    let origin = (o + shift.translation.clone()).reshape([r, 1, 3]);
+    let dir = (d + cross).reshape([r, 1, 3]);
+    let t = Tensor::<3>::from_data(TensorData::new(t.to_vec(), [r, s, 1]), device);
+    let p = (origin + t * dir).reshape([n, 3]);
+    let p_host = Tensor::<2>::from_data(TensorData::new(positions, [n, 3]), device);
+    let inv_cell = Tensor::<2>::from_data(TensorData::new(inv_cell, [n, 3]), device);
+    let frac =
+        Tensor::<2>::from_data(TensorData::new(fracs, [n, 3]), device) + (p - p_host) * inv_cell;
+    // Corner c's weight along axis a is f_a when bit a of c is set, else 1 - f_a:
+    // (1 - bit) + (2 bit - 1) f_a.
+    let mut weight: Option<Tensor<2>> = None;
+    for a in 0..3 {
+        let bits: Vec<f32> = (0..8).map(|c| ((c >> a) & 1) as f32).collect();
+        let offset: Vec<f32> = bits.iter().map(|b| 1.0 - b).collect();
+        let slope: Vec<f32> = bits.iter().map(|b| 2.0 * b - 1.0).collect();
+        let offset = Tensor::<2>::from_data(TensorData::new(offset, [1, 8]), device);
+        let slope = Tensor::<2>::from_data(TensorData::new(slope, [1, 8]), device);
+        let f = frac.clone().narrow(1, a, 1);
+        let axis = offset + f * slope;
+        weight = Some(match weight {
+            None => axis,
+            Some(w) => w * axis,
+        });
+    }
+    weight
+        .unwrap_or_else(|| Tensor::ones([n, 8], device))
+        .reshape([n, 8, 1])
 }

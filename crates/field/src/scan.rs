@@ -8,8 +8,9 @@ use nirf_tof::{Bundle, Pose, SensorSpec};
 use serde::{Deserialize, Serialize};
 
 use crate::error::{FieldError, Result};
-use crate::model::{FieldConfig, SurfacePrior};
+use crate::model::{FieldConfig, LobeConfig, SurfacePrior};
 use crate::outline_align::aligned_poses;
+use crate::pose_init::{InitReport, initial_poses};
 use crate::render::{GridPlacement, RayBatch, Sampling};
 use crate::slab::{ScreenSlab, SlabConfig};
 use crate::training::TrainingSet;
@@ -47,6 +48,9 @@ pub struct ScanData {
     pub amplitude_ref: f32,
     /// Frame file names, for finding noise-free outputs named like them.
     pub frame_files: Vec<String>,
+    /// How the poses were found when the bundle has none (then the world frame is the
+    /// screen's, see [`crate::pose_init`]); `None` when the bundle gave them.
+    pub pose_init: Option<InitReport>,
 }
 
 /// Every sixth frame, from the sixth: 20 of 120.
@@ -71,18 +75,30 @@ impl ScanData {
     /// Reads every frame of `bundle`, finds the slab and gathers the rays crossing it.
     pub fn from_bundle(bundle: &Bundle, slab_config: &SlabConfig) -> Result<Self> {
         let m = bundle.manifest();
-        if !m.has_poses() {
-            return Err(FieldError::Data(format!(
-                "{}: the bundle has no poses; estimating them from the data is not implemented yet",
-                bundle.location()
-            )));
-        }
-        let poses: Vec<Pose> = m.frames.iter().filter_map(|f| f.pose).collect();
         let phase: Vec<_> = (0..bundle.len())
             .map(|k| bundle.read_phase_frame(k))
             .collect::<std::result::Result<_, _>>()?;
         let spec = bundle.sensor().clone();
-        let (poses, slab) = if slab_config.align_rounds > 0 {
+        let (poses, pose_init) = if m.has_poses() {
+            let poses: Vec<Pose> = m.frames.iter().filter_map(|f| f.pose).collect();
+            if poses.len() != phase.len() {
+                return Err(FieldError::Data(format!(
+                    "{}: {} of {} frames have a pose: a bundle gives every frame one or none",
+                    bundle.location(),
+                    poses.len(),
+                    phase.len()
+                )));
+            }
+            (poses, None)
+        } else {
+            let (poses, report) = initial_poses(&spec, &phase, slab_config)
+                .map_err(|e| FieldError::Data(format!("{}: {e}", bundle.location())))?;
+            (poses, Some(report))
+        };
+        // Poses found from the outline's sides need no turning towards its centroid (which a
+        // bright pattern in the panel can pull).
+        let align = slab_config.align_rounds > 0 && pose_init.is_none();
+        let (poses, slab) = if align {
             let (aligned, slab, _) =
                 aligned_poses(&spec, &phase, &poses, slab_config, slab_config.align_rounds)?;
             (aligned, slab)
@@ -146,6 +162,7 @@ impl ScanData {
             heldout,
             amplitude_ref,
             frame_files: m.frames.iter().map(|f| f.file.clone()).collect(),
+            pose_init,
         })
     }
 
@@ -157,15 +174,30 @@ impl ScanData {
             .iter()
             .filter(|f| !self.heldout.contains(&f.frame))
         {
-            set.rays.origins.extend_from_slice(&f.rays.origins);
-            set.rays.dirs.extend_from_slice(&f.rays.dirs);
-            set.rays.t_near.extend_from_slice(&f.rays.t_near);
-            set.rays.t_far.extend_from_slice(&f.rays.t_far);
-            set.rays.frame.extend_from_slice(&f.rays.frame);
+            set.rays.extend(&f.rays);
             set.p1.extend(f.p1.iter().map(|v| v / self.amplitude_ref));
             set.p2.extend(f.p2.iter().map(|v| v / self.amplitude_ref));
         }
         set
+    }
+
+    /// The same scan seen from `poses` (refined ones, say): every frame's rays recomputed
+    /// for its pixels. A pixel whose new ray misses the slab keeps its old ray.
+    pub fn with_poses(&self, poses: Vec<Pose>) -> Self {
+        let mut out = self.clone();
+        for (f, pose) in out.frames.iter_mut().zip(&poses) {
+            let mut rays = RayBatch::default();
+            for (j, &px) in f.pixels.iter().enumerate() {
+                let code = f.rays.frame[j];
+                match self.slab.pixel_ray_local(&self.sensor, pose, px as usize) {
+                    Some(ray) => ray.push_into(&mut rays, code),
+                    None => rays.extend(&f.rays.select(&[j])),
+                }
+            }
+            f.rays = rays;
+        }
+        out.poses = poses;
+        out
     }
 
     /// The noise-free file of frame `k` in folder `dir`: named like the frame, `.npy`.
@@ -196,6 +228,8 @@ pub struct LayoutConfig {
     pub dir_octaves: usize,
     /// Samples per ray (64 in the paper).
     pub samples: usize,
+    /// The shared specular lobe over view slopes ([`LobeConfig`]); `None`: none.
+    pub lobe: Option<LobeConfig>,
 }
 
 impl Default for LayoutConfig {
@@ -208,6 +242,12 @@ impl Default for LayoutConfig {
             time_code: 4,
             dir_octaves: 5,
             samples: 64,
+            // Slopes to 0.45 (24 degrees off head-on) in steps of 0.003: a streak panel's
+            // narrowest streak is 0.006 wide.
+            lobe: Some(LobeConfig {
+                cells: 301,
+                max_slope: 0.45,
+            }),
         }
     }
 }
@@ -261,6 +301,7 @@ impl FieldLayout {
                 z_index,
                 raw_opacity: -1.0,
             }),
+            lobe: config.lobe,
         };
         let sampling = Sampling {
             samples: config.samples,

@@ -380,7 +380,7 @@ fn scaled_residual(q: &ScreenPoint, origin: &Vector3<f64>, normal: &Vector3<f64>
 /// amplitude squared (the inverse of their depth variance) and capped for the fit at three
 /// times the median amplitude: the few bright pixels beside a highlight would otherwise
 /// outweigh the whole panel, and they carry the amplitude-related depth error besides.
-fn screen_points(
+pub(crate) fn screen_points(
     spec: &SensorSpec,
     frames: &[PhaseFrame],
     poses: &[Pose],

@@ -8,7 +8,8 @@ use nirf_tof::seeded_rng::SeededRng;
 use serde::{Deserialize, Serialize};
 
 use crate::model::{FieldConfig, NirfField};
-use crate::render::{GridPlacement, RayBatch, Sampling, render};
+use crate::pose_refine::{PoseOffset, PoseOffsets, PoseRefineConfig};
+use crate::render::{GridPlacement, RayBatch, Sampling, render_shifted};
 
 /// Rays with their measured phase outputs, in training units.
 #[derive(Debug, Clone, Default, PartialEq)]
@@ -42,6 +43,9 @@ pub struct TrainConfig {
     /// the median amplitude is 1), so that the few pixels near a highlight, 10-100 times the
     /// panel, do not drown the plain panel. `None`: plain squared error.
     pub relative_floor: Option<f64>,
+    /// Per-frame pose corrections trained with the field (rays' `frame` is their pose's
+    /// row); `None` keeps the poses as given.
+    pub pose_refinement: Option<PoseRefineConfig>,
 }
 
 impl Default for TrainConfig {
@@ -54,6 +58,7 @@ impl Default for TrainConfig {
             seed: 0,
             blend_penalty: 0.01,
             relative_floor: Some(0.3),
+            pose_refinement: None,
         }
     }
 }
@@ -64,6 +69,20 @@ impl TrainConfig {
         let halvings = it.checked_div(self.halve_every.max(1)).unwrap_or(0);
         self.learning_rate * 0.5f64.powi(halvings.min(60) as i32)
     }
+}
+
+/// Where the training steps' time went, summed over the steps so far.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize)]
+pub struct StepTimes {
+    /// Drawing the batch and copying its rays and measurements, seconds.
+    pub batch_s: f64,
+    /// The forward pass: sample placement and grid corners on the host, the lookups, the
+    /// MLPs, compositing and the loss, seconds.
+    pub forward_s: f64,
+    /// The backward pass, seconds.
+    pub backward_s: f64,
+    /// The optimiser steps (field and poses), seconds.
+    pub optimiser_s: f64,
 }
 
 /// A field being trained.
@@ -79,9 +98,12 @@ pub struct Trainer {
     /// How training runs.
     pub config: TrainConfig,
     optim: ModuleOptimizer,
+    /// The pose corrections and their optimiser, with refinement on.
+    poses: Option<(PoseOffsets, ModuleOptimizer)>,
     rng: SeededRng,
     iteration: usize,
     device: Device,
+    times: StepTimes,
 }
 
 impl std::fmt::Debug for Trainer {
@@ -108,8 +130,15 @@ impl Trainer {
         device: Device,
     ) -> Self {
         let field = field_config.init(&device, config.seed);
+        let poses = config.pose_refinement.map(|_| {
+            (
+                PoseOffsets::zeros(field_config.frames, &device),
+                AdamConfig::new().init(),
+            )
+        });
         Self {
             field,
+            poses,
             field_config,
             grid,
             sampling,
@@ -118,6 +147,7 @@ impl Trainer {
             iteration: 0,
             config,
             device,
+            times: StepTimes::default(),
         }
     }
 
@@ -126,8 +156,31 @@ impl Trainer {
         self.iteration
     }
 
+    /// The device training runs on.
+    pub fn device(&self) -> &Device {
+        &self.device
+    }
+
+    /// The data term of the loss for rendered `p1`, `p2` against measured `y1`, `y2`
+    /// (training units), `[1]`: plain or relative squared error, as configured.
+    pub fn data_loss(&self, p1: Tensor<1>, p2: Tensor<1>, y1: Vec<f32>, y2: Vec<f32>) -> Tensor<1> {
+        let b = y1.len();
+        let y1 = Tensor::<1>::from_data(TensorData::new(y1, [b]), &self.device);
+        let y2 = Tensor::<1>::from_data(TensorData::new(y2, [b]), &self.device);
+        match self.config.relative_floor {
+            None => phase_loss(p1, p2, y1, y2),
+            Some(floor) => {
+                let weight = (y1.clone().powf_scalar(2.0) + y2.clone().powf_scalar(2.0))
+                    .add_scalar(floor * floor)
+                    .recip();
+                (((p1 - y1).powf_scalar(2.0) + (p2 - y2).powf_scalar(2.0)) * weight).mean()
+            }
+        }
+    }
+
     /// One optimiser step on a random batch of `set`; returns the batch's phase loss.
     pub fn step(&mut self, set: &TrainingSet) -> f32 {
+        let start = std::time::Instant::now();
         let n = set.rays.len();
         let b = self.config.batch_rays.min(n).max(1);
         let idx: Vec<usize> = (0..b)
@@ -136,32 +189,58 @@ impl Trainer {
         let rays = set.rays.select(&idx);
         let y1: Vec<f32> = idx.iter().map(|&i| set.p1[i]).collect();
         let y2: Vec<f32> = idx.iter().map(|&i| set.p2[i]).collect();
-        let out = render(
+        let refining = self
+            .config
+            .pose_refinement
+            .is_some_and(|p| self.iteration >= p.start);
+        let batched = std::time::Instant::now();
+        let shift = match (&self.poses, refining) {
+            (Some((offsets, _)), true) => Some(offsets.shift(&rays.frame, true, &self.device)),
+            _ => None,
+        };
+        let out = render_shifted(
             &self.field,
             &self.field_config,
             &self.grid,
             &self.sampling,
             &rays,
+            shift.as_ref(),
             Some(&mut self.rng),
             &self.device,
         );
-        let y1 = Tensor::<1>::from_data(TensorData::new(y1, [b]), &self.device);
-        let y2 = Tensor::<1>::from_data(TensorData::new(y2, [b]), &self.device);
-        let data = match self.config.relative_floor {
-            None => phase_loss(out.p1, out.p2, y1, y2),
-            Some(floor) => {
-                let weight = (y1.clone().powf_scalar(2.0) + y2.clone().powf_scalar(2.0))
-                    .add_scalar(floor * floor)
-                    .recip();
-                (((out.p1 - y1).powf_scalar(2.0) + (out.p2 - y2).powf_scalar(2.0)) * weight).mean()
-            }
-        };
+        let data = self.data_loss(out.p1, out.p2, y1, y2);
         let loss = data.clone() + out.blend.mean().mul_scalar(self.config.blend_penalty);
-        let grads = GradientsParams::from_grads(loss.backward(), &self.field);
+        let forward = std::time::Instant::now();
+        let mut grads = loss.backward();
+        let backward = std::time::Instant::now();
+        let field_grads = GradientsParams::from_module(&mut grads, &self.field);
         let lr = self.config.learning_rate_at(self.iteration);
-        self.field = self.optim.step(lr, self.field.clone(), grads);
+        self.field = self.optim.step(lr, self.field.clone(), field_grads);
+        if let (Some((offsets, optim)), Some(p), true) =
+            (self.poses.as_mut(), self.config.pose_refinement, refining)
+        {
+            let pose_grads = GradientsParams::from_module(&mut grads, &*offsets);
+            *offsets = optim.step(p.learning_rate, offsets.clone(), pose_grads);
+        }
         self.iteration += 1;
-        data.into_scalar::<f32>()
+        let value = data.into_scalar::<f32>();
+        let done = std::time::Instant::now();
+        self.times.batch_s += (batched - start).as_secs_f64();
+        self.times.forward_s += (forward - batched).as_secs_f64();
+        self.times.backward_s += (backward - forward).as_secs_f64();
+        self.times.optimiser_s += (done - backward).as_secs_f64();
+        value
+    }
+
+    /// Where the steps' time went so far.
+    pub fn step_times(&self) -> StepTimes {
+        self.times
+    }
+
+    /// The trained pose corrections, one per frame (centred, as training applies them);
+    /// `None` without refinement.
+    pub fn pose_offsets(&self) -> Option<Vec<PoseOffset>> {
+        self.poses.as_ref().map(|(o, _)| o.values(true))
     }
 
     /// The field without autodiff, for rendering and queries.

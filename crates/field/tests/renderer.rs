@@ -27,6 +27,7 @@ fn small_config(frames: usize) -> FieldConfig {
         frames,
         empty_raw_opacity: -3.0,
         surface: None,
+        lobe: None,
     }
 }
 
@@ -220,6 +221,7 @@ fn a_short_training_converges_predicts_an_unseen_view_and_finds_the_plane() {
         frames: views,
         empty_raw_opacity: -6.0,
         surface: Some(surface),
+        lobe: None,
     };
     let grid = GridPlacement {
         min: [-0.05, -0.05, -0.011],
@@ -240,6 +242,7 @@ fn a_short_training_converges_predicts_an_unseen_view_and_finds_the_plane() {
         seed: 1,
         blend_penalty: 0.01,
         relative_floor: None,
+        pose_refinement: None,
     };
     let mut trainer = Trainer::new(cfg.clone(), grid, sampling, train, device.clone());
     let first: f32 = (0..5).map(|_| trainer.step(&set)).sum::<f32>() / 5.0;

@@ -3,13 +3,14 @@
 
 use burn::prelude::*;
 use nirf_field::checkpoint::{self, CHECKPOINT_FORMAT, CheckpointMeta};
+use nirf_field::pose_init::initial_poses;
 use nirf_field::quality::{evaluate, render_counts};
 use nirf_field::scan::{FieldLayout, LayoutConfig, ScanData};
 use nirf_field::slab::SlabConfig;
 use nirf_field::training::{TrainConfig, Trainer};
-use nirf_tof::Bundle;
 use nirf_tof::simulate::{SimulationConfig, Simulator};
 use nirf_tof::truth::Truth;
+use nirf_tof::{Bundle, Pose};
 
 struct Trained {
     _dir: tempfile::TempDir,
@@ -63,6 +64,7 @@ fn train(iterations: usize) -> Trained {
         seed: 2,
         blend_penalty: 0.01,
         relative_floor: Some(0.3),
+        pose_refinement: None,
     };
     let mut trainer = Trainer::new(
         layout.field.clone(),
@@ -170,8 +172,9 @@ fn a_short_training_on_a_simulated_scan_is_scored_and_checkpointed() {
     std::fs::write(&path, text).expect("write");
     let e = checkpoint::load(dir.path(), &device).expect_err("wrong version");
     assert!(
-        e.to_string()
-            .contains("format is \"nirf-field/9\", expected \"nirf-field/1\""),
+        e.to_string().contains(&format!(
+            "format is \"nirf-field/9\", expected \"{CHECKPOINT_FORMAT}\""
+        )),
         "{e}"
     );
     std::fs::remove_file(dir.path().join(checkpoint::WEIGHTS_FILE)).expect("rm");
@@ -190,14 +193,80 @@ fn a_short_training_on_a_simulated_scan_is_scored_and_checkpointed() {
 }
 
 #[test]
-fn a_bundle_without_poses_is_refused_for_now() {
-    let (_dir, bundle) = simulated(SimulationConfig {
-        frames: 6,
+fn a_bundle_without_poses_gets_them_from_the_screen() {
+    let (dir, bundle) = simulated(SimulationConfig {
+        frames: 12,
         seed: 1,
         write_poses: false,
         write_noise_free: false,
         ..SimulationConfig::default()
     });
-    let e = ScanData::from_bundle(&bundle, &SlabConfig::default()).expect_err("no poses");
-    assert!(e.to_string().contains("no poses"), "{e}");
+    assert!(!bundle.manifest().has_poses());
+    let data = ScanData::from_bundle(&bundle, &SlabConfig::default()).expect("poses from the data");
+    let report = data.pose_init.clone().expect("found from the data");
+    assert_eq!(report.placed + report.borrowed, 12);
+    assert!(report.placed >= 10, "{report:?}");
+    // The outline's rectangle, x along the image's x axis, is the dark panel as found: the
+    // active area (held landscape) with its bezel (3 mm a side on this preset) less the
+    // mixed pixels at the edge.
+    let truth = Truth::read(dir.path().join("scan.truth.json")).expect("truth");
+    let [w, h] = report.median_size_m;
+    let (bw, bh) = (w - truth.screen.width_m, h - truth.screen.height_m);
+    assert!(
+        bw.abs() < 0.006 && bh.abs() < 0.006,
+        "{report:?} against {} x {}",
+        truth.screen.width_m,
+        truth.screen.height_m
+    );
+    let exact: Vec<_> = truth.true_poses.iter().map(|p| p.pose).collect();
+    // The world frame is the screen's, as the simulator's is: where each frame's pose puts
+    // the screen's corners in the image is where the exact pose puts them, to a pixel or
+    // two. (The sensor's position itself is known only to centimetres: one frame's depth
+    // tilts the plane by degrees, which swings the sensor around the screen's centre,
+    // where it changes little of what the frame sees.)
+    let spec = bundle.sensor();
+    let project = |pose: &Pose, p: &[f64; 3]| {
+        let c = pose.world_to_camera(&nalgebra::Vector3::from(*p));
+        spec.intrinsics.project([c.x, c.y, c.z]).expect("in front")
+    };
+    let mut offs = Vec::new();
+    for (p, t) in data.poses.iter().zip(&exact) {
+        for corner in &truth.screen.corners_m {
+            let (a, b) = (project(p, corner), project(t, corner));
+            offs.push((a.0 - b.0).hypot(a.1 - b.1));
+        }
+    }
+    offs.sort_by(f64::total_cmp);
+    let (median, worst) = (offs[offs.len() / 2], offs[offs.len() - 1]);
+    eprintln!("{report:?}; corners off by {median:.2} px (median), {worst:.2} px at most");
+    // Posed from the plane alone they were up to 8 px off.
+    assert!(
+        median < 2.0 && worst < 5.0,
+        "corners {median:.2} px off (median), {worst:.2} px at most"
+    );
+    // Rays gathered from those poses meet the screen: training can start from them.
+    assert!(data.training_set().rays.len() > 10_000);
+}
+
+#[test]
+fn a_bundle_without_poses_or_a_screen_in_view_is_refused_by_name() {
+    let spec = nirf_tof::SensorSpec::nimbus_3d();
+    let n = spec.pixel_count();
+    // Every pixel alike: no dark screen against a brighter background.
+    let frame = nirf_tof::PhaseFrame {
+        width: spec.width,
+        height: spec.height,
+        p1: vec![300.0; n],
+        p2: vec![40.0; n],
+        amplitude: vec![302.6; n],
+        valid: vec![true; n],
+        saturated: vec![false; n],
+    };
+    let e = initial_poses(&spec, &[frame.clone(), frame], &SlabConfig::default())
+        .expect_err("nothing to place the sensor by");
+    let text = e.to_string();
+    assert!(
+        text.contains("no poses in the bundle") && text.contains("2 frames"),
+        "{text}"
+    );
 }

@@ -23,6 +23,8 @@ pub enum BenchCommand {
     Detect(crate::bench_detect::BenchDetectArgs),
     /// Sustained ingest from concurrent agents, next to a bare tonic server.
     Ingest(crate::bench_ingest::BenchIngestArgs),
+    /// Wall time to train a field to the quality target on a scan, and where it goes.
+    Train(crate::bench_train::BenchTrainArgs),
 }
 
 /// Arguments of `nirf bench simulate`.
@@ -53,6 +55,7 @@ pub fn run(cmd: BenchCommand) -> anyhow::Result<()> {
         BenchCommand::Codec(args) => crate::bench_codec::run(args),
         BenchCommand::Queue(args) => crate::bench_queue::run(args),
         BenchCommand::Ingest(args) => crate::bench_ingest::run(args),
+        BenchCommand::Train(args) => crate::bench_train::run(args),
     }
 }
 

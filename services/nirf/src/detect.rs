@@ -13,6 +13,8 @@ use nirf_detect::screen::Screen;
 use nirf_detect::{DetectConfig, Stages, TrainedField, detect};
 use nirf_field::checkpoint;
 use nirf_field::device::inference_device;
+use nirf_field::pose_init::initial_poses;
+use nirf_field::slab::SlabConfig;
 use nirf_tof::truth::{DetectedCamera, Detections, Votes};
 use nirf_tof::{Bundle, PhaseFrame, Pose};
 
@@ -69,20 +71,22 @@ pub struct DetectArgs {
     prompt: PromptArgs,
 }
 
-/// Reads every frame and pose of a bundle.
+/// Reads every frame and pose of a bundle. A bundle without poses gets them from the
+/// screen's plane and outline in each frame (`nirf_field::pose_init`), as training does.
 pub fn read_scan(bundle: &Bundle) -> anyhow::Result<(Vec<PhaseFrame>, Vec<Pose>)> {
     let m = bundle.manifest();
-    if !m.has_poses() {
-        bail!(
-            "{}: the bundle has no poses; detection needs them (estimating poses from the data is not implemented yet)",
-            bundle.location()
-        );
-    }
-    let poses: Vec<Pose> = m.frames.iter().filter_map(|f| f.pose).collect();
     let frames = (0..bundle.len())
         .map(|k| bundle.read_phase_frame(k))
         .collect::<Result<Vec<_>, _>>()
         .with_context(|| format!("reading the frames of {}", bundle.location()))?;
+    let poses: Vec<Pose> = if m.has_poses() {
+        m.frames.iter().filter_map(|f| f.pose).collect()
+    } else {
+        let (poses, report) = initial_poses(bundle.sensor(), &frames, &SlabConfig::default())
+            .with_context(|| format!("placing the sensor in {}", bundle.location()))?;
+        tracing::info!(scan = %bundle.location(), placed = report.placed, borrowed = report.borrowed, "poses found from the screen");
+        poses
+    };
     Ok((frames, poses))
 }
 

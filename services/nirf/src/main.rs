@@ -23,6 +23,7 @@ mod bench_database;
 mod bench_detect;
 mod bench_ingest;
 mod bench_queue;
+mod bench_train;
 mod detect;
 mod eval;
 mod inspect;

@@ -7,6 +7,7 @@ use anyhow::{Context, bail};
 use clap::Args;
 use nirf_field::checkpoint::{self, CHECKPOINT_FORMAT, CheckpointMeta};
 use nirf_field::device::{inference_device, training_device};
+use nirf_field::pose_refine::{PoseRefineConfig, refined_poses};
 use nirf_field::quality::{evaluate, render_counts};
 use nirf_field::render::RayBatch;
 use nirf_field::scan::{FieldLayout, LayoutConfig, ScanData};
@@ -52,6 +53,16 @@ pub struct TrainArgs {
     /// Seed of initialisation and batches.
     #[arg(long, default_value_t = 0)]
     seed: u64,
+    /// Keep the poses as found (tracked, then aligned to the screen's outline) instead of
+    /// refining them with the field.
+    #[arg(long)]
+    no_pose_refinement: bool,
+    /// Learning rate of the pose corrections, milliradians and millimetres per step.
+    #[arg(long, default_value_t = PoseRefineConfig::default().learning_rate)]
+    pose_lr: f64,
+    /// Leave out the specular lobe shared by the panel (reflectance from the MLPs alone).
+    #[arg(long)]
+    no_lobe: bool,
     /// The truth file, read only for the report (default: <bundle>.truth.json if present).
     #[arg(long)]
     truth: Option<PathBuf>,
@@ -83,6 +94,17 @@ struct TrainReport {
     /// frame's misprojection of the true screen centre from the mean misprojection (a
     /// common shift moves the whole field and harms nothing; the spread blurs it).
     screen_reprojection_spread_px: Option<f64>,
+    /// The same spread with the poses as found, before refinement.
+    screen_reprojection_spread_unrefined_px: Option<f64>,
+    /// Whether the poses were refined with the field.
+    pose_refined: bool,
+    /// Whether the bundle had no poses and they were found from the data (in the screen's
+    /// frame, the simulator's world frame too).
+    poses_from_data: bool,
+    /// Median size of the refinement's corrections over frames: rotation (milliradians) and
+    /// translation (millimetres); null without refinement.
+    pose_correction_median_mrad: Option<f64>,
+    pose_correction_median_mm: Option<f64>,
     checkpoint: String,
 }
 
@@ -113,6 +135,12 @@ pub struct FitSettings {
     pub progress: bool,
     /// The operator's prompt for where the screen is.
     pub prompt: Option<ScreenPrompt>,
+    /// Whether poses are refined with the field.
+    pub refine_poses: bool,
+    /// Learning rate of the pose corrections (milliradians and millimetres per step).
+    pub pose_lr: f64,
+    /// Whether the field carries the specular lobe shared by the panel.
+    pub specular_lobe: bool,
 }
 
 impl FitSettings {
@@ -129,6 +157,9 @@ impl FitSettings {
             seed: 0,
             progress: true,
             prompt: None,
+            refine_poses: true,
+            pose_lr: PoseRefineConfig::default().learning_rate,
+            specular_lobe: true,
         }
     }
 }
@@ -149,6 +180,8 @@ pub struct Fitted {
     pub seconds: f64,
     /// Rays trained on.
     pub training_rays: usize,
+    /// The poses as found (tracked, then aligned to the outline), before refinement.
+    pub unrefined_poses: Vec<nirf_tof::Pose>,
 }
 
 /// Fits a field to `bundle` with a progress bar.
@@ -168,6 +201,11 @@ pub fn fit(bundle: &Bundle, settings: &FitSettings) -> anyhow::Result<Fitted> {
         &LayoutConfig {
             max_cells: settings.max_cells,
             samples: settings.samples,
+            lobe: if settings.specular_lobe {
+                LayoutConfig::default().lobe
+            } else {
+                None
+            },
             ..LayoutConfig::default()
         },
     );
@@ -181,6 +219,12 @@ pub fn fit(bundle: &Bundle, settings: &FitSettings) -> anyhow::Result<Fitted> {
         learning_rate: settings.lr,
         halve_every: settings.halve_every,
         seed: settings.seed,
+        // The field first learns what the frames see, then the poses follow its gradients.
+        pose_refinement: settings.refine_poses.then(|| PoseRefineConfig {
+            start: (settings.iters / 4).min(PoseRefineConfig::default().start),
+            learning_rate: settings.pose_lr,
+            ..PoseRefineConfig::default()
+        }),
         ..TrainConfig::default()
     };
     tracing::info!(bundle = %bundle.location(), rays = set.rays.len(), grid = ?layout.field.grid, "training");
@@ -202,6 +246,10 @@ pub fn fit(bundle: &Bundle, settings: &FitSettings) -> anyhow::Result<Fitted> {
         bar.inc(1);
     }
     bar.finish_and_clear();
+    // The held-out frames' poses are fitted with the field frozen; every frame's rays then
+    // follow its refined pose.
+    let unrefined_poses = data.poses.clone();
+    let data = data.with_poses(refined_poses(&trainer, &data, settings.seed));
     let seconds = start.elapsed().as_secs_f64();
     let meta = CheckpointMeta {
         format: CHECKPOINT_FORMAT.into(),
@@ -221,6 +269,7 @@ pub fn fit(bundle: &Bundle, settings: &FitSettings) -> anyhow::Result<Fitted> {
         final_loss: last,
         seconds,
         training_rays: set.rays.len(),
+        unrefined_poses,
     })
 }
 
@@ -245,6 +294,7 @@ pub fn run_train(args: TrainArgs) -> anyhow::Result<()> {
         final_loss: last,
         seconds: train_seconds,
         training_rays,
+        unrefined_poses,
     } = fit(
         &bundle,
         &FitSettings {
@@ -258,6 +308,9 @@ pub fn run_train(args: TrainArgs) -> anyhow::Result<()> {
             seed: args.seed,
             progress: true,
             prompt: args.prompt.prompt(bundle.len())?,
+            refine_poses: !args.no_pose_refinement,
+            pose_lr: args.pose_lr,
+            specular_lobe: !args.no_lobe,
         },
     )?;
     let inference = inference_device(&args.device)?;
@@ -279,24 +332,33 @@ pub fn run_train(args: TrainArgs) -> anyhow::Result<()> {
         .map(|nf| truth_path.parent().unwrap_or(Path::new("")).join(nf));
     let quality = evaluate(&field, &layout, &data, noise_free.as_deref(), &inference)
         .context("scoring the held-out frames")?;
+    // Poses found from the data live in the screen's frame (centred on the dark outline, x
+    // along it, z away from the sensor), which is the simulator's world frame too: they
+    // are compared as they are.
+    let truth = truth.filter(|t| t.true_poses.len() == data.poses.len());
+    let true_poses: Vec<nirf_tof::Pose> = truth
+        .iter()
+        .flat_map(|t| t.true_poses.iter().map(|p| p.pose))
+        .collect();
     // Pose error of the poses training used, against the simulator's exact ones.
-    let pose_error = truth
-        .as_ref()
-        .filter(|t| t.true_poses.len() == data.poses.len())
-        .map(|t| {
-            let n = data.poses.len() as f64;
-            let (mut dt, mut dr) = (0.0, 0.0);
-            for (p, tp) in data.poses.iter().zip(&t.true_poses) {
-                let (a, b) = p.difference(&tp.pose);
-                dt += a;
-                dr += b;
-            }
-            (1000.0 * dt / n, dr / n)
-        });
+    let pose_error = truth.as_ref().map(|_| {
+        let n = data.poses.len() as f64;
+        let (mut dt, mut dr) = (0.0, 0.0);
+        for (p, tp) in data.poses.iter().zip(&true_poses) {
+            let (a, b) = p.difference(tp);
+            dt += a;
+            dr += b;
+        }
+        (1000.0 * dt / n, dr / n)
+    });
     let spread = truth
         .as_ref()
-        .filter(|t| t.true_poses.len() == data.poses.len())
         .and_then(|t| reprojection_spread(&data.sensor, &data.poses, t));
+    let spread_unrefined = truth
+        .as_ref()
+        .and_then(|t| reprojection_spread(&data.sensor, &unrefined_poses, t));
+    let refined = !args.no_pose_refinement;
+    let corrections = refined.then(|| correction_medians(&data, &unrefined_poses));
     checkpoint::save(&args.out, &field, &meta)
         .with_context(|| format!("writing the checkpoint to {}", args.out.display()))?;
     let report = TrainReport {
@@ -315,6 +377,11 @@ pub fn run_train(args: TrainArgs) -> anyhow::Result<()> {
         pose_error_mm: pose_error.map(|p| p.0),
         pose_error_deg: pose_error.map(|p| p.1),
         screen_reprojection_spread_px: spread,
+        screen_reprojection_spread_unrefined_px: spread_unrefined,
+        pose_refined: refined,
+        poses_from_data: data.pose_init.is_some(),
+        pose_correction_median_mrad: corrections.map(|c| c.0),
+        pose_correction_median_mm: corrections.map(|c| c.1),
         checkpoint: args.out.display().to_string(),
     };
     if args.json {
@@ -333,6 +400,25 @@ pub fn run_train(args: TrainArgs) -> anyhow::Result<()> {
         );
     }
     Ok(())
+}
+
+/// The medians over frames of how far refinement turned (milliradians) and moved
+/// (millimetres) each pose.
+fn correction_medians(data: &ScanData, before: &[nirf_tof::Pose]) -> (f64, f64) {
+    let (mut turns, mut moves): (Vec<f64>, Vec<f64>) = data
+        .poses
+        .iter()
+        .zip(before)
+        .map(|(a, b)| {
+            let (dt, deg) = a.difference(b);
+            (deg.to_radians() * 1e3, dt * 1e3)
+        })
+        .unzip();
+    let median = |v: &mut Vec<f64>| {
+        v.sort_by(f64::total_cmp);
+        v.get(v.len() / 2).copied().unwrap_or(0.0)
+    };
+    (median(&mut turns), median(&mut moves))
 }
 
 /// The median, over frames, of how far each frame's misprojection of the true screen centre

@@ -183,6 +183,27 @@ fn bad_arguments_and_bundles_are_named() {
     assert!(text(&out).contains("nowhere"), "{}", text(&out));
 }
 
+/// `nirf train` on `scan` into `model` with a small field and `extra` flags; its JSON report.
+fn train_small(scan: &str, model: &str, extra: &[&str]) -> serde_json::Value {
+    let mut args = vec![
+        "train",
+        scan,
+        "--out",
+        model,
+        "--batch-rays",
+        "256",
+        "--samples",
+        "16",
+        "--max-cells",
+        "20000",
+        "--json",
+    ];
+    args.extend_from_slice(extra);
+    let out = nirf(&args);
+    assert!(out.status.success(), "{}", text(&out));
+    serde_json::from_slice(&out.stdout).expect("one JSON object")
+}
+
 #[test]
 fn train_then_render_a_scan() {
     let dir = tempfile::tempdir().expect("tmp");
@@ -195,23 +216,7 @@ fn train_then_render_a_scan() {
     );
     let model = dir.path().join("model");
     let m = model.to_str().expect("utf-8");
-    let out = nirf(&[
-        "train",
-        s,
-        "--out",
-        m,
-        "--iters",
-        "20",
-        "--batch-rays",
-        "256",
-        "--samples",
-        "16",
-        "--max-cells",
-        "20000",
-        "--json",
-    ]);
-    assert!(out.status.success(), "{}", text(&out));
-    let report: serde_json::Value = serde_json::from_slice(&out.stdout).expect("one JSON object");
+    let report = train_small(s, m, &["--iters", "20"]);
     assert_eq!(report["iterations"], 20);
     for key in [
         "seconds",
@@ -228,6 +233,13 @@ fn train_then_render_a_scan() {
     // The poses the bundle carries are off by tracking noise: millimetres, tenths of a degree.
     let mm = report["pose_error_mm"].as_f64().expect("number");
     assert!((0.5..30.0).contains(&mm), "{mm} mm");
+    // They were refined with the field (20 steps: from the fifth on), by a little.
+    assert_eq!(report["pose_refined"], true, "{report}");
+    assert_eq!(report["poses_from_data"], false, "{report}");
+    let turned = report["pose_correction_median_mrad"]
+        .as_f64()
+        .expect("number");
+    assert!(turned > 0.0 && turned < 20.0, "{report}");
     assert!(model.join("field.bpk").is_file() && model.join("field.json").is_file());
     let png = dir.path().join("frame.png");
     let out = nirf(&[
@@ -267,6 +279,41 @@ fn train_then_render_a_scan() {
     );
     let out = nirf(&["train", s, "--out", m, "--device", "cuda"]);
     assert!(text(&out).contains("device cuda"), "{}", text(&out));
+}
+
+#[test]
+fn a_scan_without_poses_is_trained_from_poses_found_in_it() {
+    let dir = tempfile::tempdir().expect("tmp");
+    let scan = dir.path().join("scan");
+    let s = scan.to_str().expect("utf-8");
+    let args = [
+        "simulate",
+        "--frames",
+        "12",
+        "--seed",
+        "6",
+        "--no-poses",
+        "--out",
+        s,
+    ];
+    assert!(nirf(&args).status.success());
+    let model = dir.path().join("model");
+    let m = model.to_str().expect("utf-8");
+    let report = train_small(s, m, &["--iters", "10", "--no-pose-refinement"]);
+    assert_eq!(report["poses_from_data"], true, "{report}");
+    assert_eq!(report["pose_refined"], false, "{report}");
+    assert!(report["pose_correction_median_mm"].is_null(), "{report}");
+    // Found in the screen's frame, which is the simulator's world frame: they place the
+    // screen consistently over the frames, to a pixel or so.
+    let spread = report["screen_reprojection_spread_px"]
+        .as_f64()
+        .expect("a number");
+    assert!(spread < 2.0, "{report}");
+    // The checkpoint keeps them, for detection.
+    let meta: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(model.join("field.json")).expect("meta"))
+            .expect("JSON");
+    assert_eq!(meta["poses"].as_array().map(Vec::len), Some(12));
 }
 
 #[test]

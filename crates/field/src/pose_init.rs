@@ -1,0 +1,643 @@
+//! Poses from the data alone, for bundles that carry none (paper, end of section 4.4: the
+//! poses are initialised from the data and then refined with the field).
+//!
+//! In each frame the screen fixes the sensor's pose relative to it:
+//! - its plane, fitted to the depth of its pixels in the camera's frame, gives the normal
+//!   and the distance (three degrees of freedom);
+//! - its outline, the dark region with its holes filled, met with that plane and enclosed
+//!   in the rectangle of least area, gives the centre and the in-plane turn (the other three).
+//!
+//! The world frame is then the screen's own: origin at the outline's centre, x along the
+//! rectangle's side nearest the image's x axis, z along the normal away from the sensor,
+//! y = z x x.
+//!
+//! One frame fixes the plane's tilt only roughly: a dark panel returns little light, its
+//! pixels' depths scatter by 10-40 cm, and a plane over some 70 x 35 pixels is then tilted
+//! by 4 to 25 degrees (measured on simulated phones). Posed from that plane alone, the
+//! screen's corners land up to 8 pixels from where the frame shows them. The outline is
+//! sharper: a line is fitted to each of its four sides in the image, and the pose is the
+//! one that maps the screen's rectangle (its size the median over the frames, as one plane
+//! per frame measures it) onto those four corners (the plane-to-image homography,
+//! decomposed with the intrinsics). The plane's fit gives the first guess, the rectangle's
+//! size and which side is which; the depths give the scale (the median ratio of the
+//! plane's distance to the corners'), so that poses and depths agree on where the surface
+//! is. The sensor's positions are then smoothed over time (a robust local quadratic over a
+//! tenth of the scan: a hand-held sweep moves smoothly, the tilt's error does not), and each
+//! frame is turned to see the screen's centre where its own outline shows it. Frames in
+//! which no outline is found take the pose of the nearest frame that has one; refinement
+//! moves them from there.
+
+use nalgebra::{Matrix3, Rotation3, UnitQuaternion, Vector3};
+use nirf_tof::{PhaseFrame, Pose, SensorSpec};
+use serde::{Deserialize, Serialize};
+
+use crate::error::{FieldError, Result};
+use crate::outline_align::filled_screen_region;
+use crate::screen_prompt::{MaskSeed, ScreenHint};
+use crate::slab::{SlabConfig, fit_plane, pixel_ray, screen_points};
+
+/// An outline's four corners in the image, pixels, in the order `-x-y, +x-y, +x+y, -x+y`
+/// of the screen's axes.
+pub type Quad = [[f64; 2]; 4];
+
+/// What the initialisation found.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct InitReport {
+    /// Frames whose pose came from their own screen.
+    pub placed: usize,
+    /// Frames that took a neighbour's pose (no outline, or no plane, found in them).
+    pub borrowed: usize,
+    /// Median width and height of the outline's rectangle over the placed frames, metres.
+    pub median_size_m: [f64; 2],
+}
+
+/// The screen in one frame, in the camera's frame.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ScreenInCamera {
+    /// The outline's centre on the plane, camera metres.
+    pub centre: Vector3<f64>,
+    /// The screen's axes in the camera's frame: x, y (in the plane) and the normal z, away
+    /// from the sensor; the columns of a rotation.
+    pub axes: Matrix3<f64>,
+    /// The rectangle's extent along x and y, metres.
+    pub size: [f64; 2],
+}
+
+impl ScreenInCamera {
+    /// The sensor's pose in the screen's frame.
+    pub fn sensor_pose(&self) -> Pose {
+        // p_screen = A^T (p_camera - c): the camera's rotation into the screen's frame is A^T
+        // and its centre lands at -A^T c.
+        let rot = Rotation3::from_matrix_unchecked(self.axes.transpose());
+        let position = -(self.axes.transpose() * self.centre);
+        let mut iso = nalgebra::Isometry3::identity();
+        iso.rotation = UnitQuaternion::from_rotation_matrix(&rot);
+        iso.translation.vector = position;
+        Pose::from_isometry(&iso)
+    }
+}
+
+/// The screen in `frame`, seen from a sensor at the origin looking along +z, as its plane
+/// and outline's rectangle give it, and the outline's four corners in the image (in the
+/// order `-x-y, +x-y, +x+y, -x+y` of the screen's axes) when a line fits each side: `None`
+/// when no outline or no plane is found.
+pub fn screen_in_camera(
+    spec: &SensorSpec,
+    frame: &PhaseFrame,
+    config: &SlabConfig,
+) -> Option<(ScreenInCamera, Option<Quad>)> {
+    let at_origin = Pose::at([0.0; 3]);
+    let points = screen_points(
+        spec,
+        std::slice::from_ref(frame),
+        std::slice::from_ref(&at_origin),
+        &ScreenHint::Centre,
+        config,
+    )
+    .ok()?;
+    let plane = fit_plane(&points, Vector3::z())?;
+    let mut normal = plane.normal.normalize();
+    if normal.dot(&plane.origin) < 0.0 {
+        normal = -normal;
+    }
+    let region = filled_screen_region(frame, MaskSeed::Centre, config);
+    let w = spec.width as usize;
+    // The image's x axis on the plane gives the in-plane basis the rectangle is found in.
+    let ex = {
+        let x = Vector3::x() - normal * normal.x;
+        if x.norm() < 1e-6 {
+            return None;
+        }
+        x.normalize()
+    };
+    let ey = normal.cross(&ex);
+    let mut flat = Vec::new();
+    for (i, _) in region.iter().enumerate().filter(|(_, r)| **r) {
+        let (u, v) = ((i % w) as f64, (i / w) as f64);
+        // A region pixel stands for the square it covers: its four corners, so that the
+        // rectangle reaches the outline rather than the outermost pixel centres.
+        for (du, dv) in [(-0.5, -0.5), (0.5, -0.5), (0.5, 0.5), (-0.5, 0.5)] {
+            let (_, d) = pixel_ray(spec, &at_origin, u + du, v + dv);
+            let along = d.dot(&normal);
+            if along <= 1e-6 {
+                continue;
+            }
+            let p = d * (plane.origin.dot(&normal) / along) - plane.origin;
+            flat.push([p.dot(&ex), p.dot(&ey)]);
+        }
+    }
+    if flat.len() < 4 * 50 {
+        return None;
+    }
+    let hull = convex_hull(flat);
+    let rect = min_area_rectangle(&hull)?;
+    // The rectangle's side nearest the image's x axis is the screen's x, pointing along it.
+    let (c, s) = (rect.angle.cos(), rect.angle.sin());
+    let (mut ax, mut size) = ([c, s], rect.size);
+    if s.abs() > c.abs() {
+        ax = [-s, c];
+        size = [rect.size[1], rect.size[0]];
+    }
+    if ax[0] < 0.0 {
+        ax = [-ax[0], -ax[1]];
+    }
+    let x = (ex * ax[0] + ey * ax[1]).normalize();
+    let y = normal.cross(&x);
+    let centre = plane.origin + ex * rect.centre[0] + ey * rect.centre[1];
+    let screen = ScreenInCamera {
+        centre,
+        axes: Matrix3::from_columns(&[x, y, normal]),
+        size,
+    };
+    let mut guess = [[0.0; 2]; 4];
+    for (k, (sx, sy)) in [(-1.0, -1.0), (1.0, -1.0), (1.0, 1.0), (-1.0, 1.0)]
+        .into_iter()
+        .enumerate()
+    {
+        let p = centre + x * (sx * size[0] / 2.0) + y * (sy * size[1] / 2.0);
+        let (u, v) = spec.intrinsics.project([p.x, p.y, p.z])?;
+        guess[k] = [u, v];
+    }
+    let quad = fit_quad(&region, w, spec.height as usize, guess);
+    Some((screen, quad))
+}
+
+/// The outline's corners: a line fitted to each side of `region`'s boundary (the midpoints
+/// between its pixels and their outside 4-neighbours), each boundary point given to the
+/// side of `guess` it lies nearest, those near a corner left out; two rounds, the second
+/// against the first's quadrilateral, dropping points over a pixel and a half from their
+/// line. `None` when a side has too few points or two sides do not meet.
+fn fit_quad(region: &[bool], w: usize, h: usize, guess: [[f64; 2]; 4]) -> Option<[[f64; 2]; 4]> {
+    let mut edge = Vec::new();
+    for (i, _) in region.iter().enumerate().filter(|(_, r)| **r) {
+        let (u, v) = (i % w, i / w);
+        for (du, dv) in [(-1i64, 0i64), (1, 0), (0, -1), (0, 1)] {
+            let (nu, nv) = (u as i64 + du, v as i64 + dv);
+            let outside = nu < 0
+                || nv < 0
+                || nu >= w as i64
+                || nv >= h as i64
+                || !region[nv as usize * w + nu as usize];
+            if outside {
+                edge.push([u as f64 + 0.5 * du as f64, v as f64 + 0.5 * dv as f64]);
+            }
+        }
+    }
+    let distance = |p: [f64; 2], a: [f64; 2], b: [f64; 2]| {
+        let (dx, dy) = (b[0] - a[0], b[1] - a[1]);
+        let len = dx.hypot(dy).max(1e-9);
+        let t = ((p[0] - a[0]) * dx + (p[1] - a[1]) * dy) / (len * len);
+        let t = t.clamp(0.0, 1.0);
+        (p[0] - a[0] - t * dx).hypot(p[1] - a[1] - t * dy)
+    };
+    let mut quad = guess;
+    for round in 0..2 {
+        let mut lines = Vec::with_capacity(4);
+        for side in 0..4 {
+            let (a, b) = (quad[side], quad[(side + 1) % 4]);
+            let points: Vec<[f64; 2]> = edge
+                .iter()
+                .copied()
+                .filter(|&p| {
+                    let d = distance(p, a, b);
+                    let nearest =
+                        (0..4).all(|o| o == side || distance(p, quad[o], quad[(o + 1) % 4]) > d);
+                    let near_corner = quad.iter().any(|c| (p[0] - c[0]).hypot(p[1] - c[1]) < 3.0);
+                    nearest && !near_corner && (round == 0 || d < 1.5)
+                })
+                .collect();
+            if points.len() < 8 {
+                return None;
+            }
+            lines.push(fit_line(&points)?);
+        }
+        let mut next = [[0.0; 2]; 4];
+        for k in 0..4 {
+            // Corner k joins the side before it (k - 1) and the side from it (k).
+            next[k] = intersect(lines[(k + 3) % 4], lines[k])?;
+        }
+        quad = next;
+    }
+    Some(quad)
+}
+
+/// A line through `points` (total least squares): a point on it and its unit direction.
+fn fit_line(points: &[[f64; 2]]) -> Option<([f64; 2], [f64; 2])> {
+    let n = points.len() as f64;
+    let mx = points.iter().map(|p| p[0]).sum::<f64>() / n;
+    let my = points.iter().map(|p| p[1]).sum::<f64>() / n;
+    let (mut sxx, mut sxy, mut syy) = (0.0, 0.0, 0.0);
+    for p in points {
+        let (dx, dy) = (p[0] - mx, p[1] - my);
+        sxx += dx * dx;
+        sxy += dx * dy;
+        syy += dy * dy;
+    }
+    let angle = 0.5 * (2.0 * sxy).atan2(sxx - syy);
+    let dir = [angle.cos(), angle.sin()];
+    (sxx + syy > 1e-9).then_some(([mx, my], dir))
+}
+
+/// Where two lines (point, direction) meet; `None` when nearly parallel.
+fn intersect(a: ([f64; 2], [f64; 2]), b: ([f64; 2], [f64; 2])) -> Option<[f64; 2]> {
+    let ((p, d), (q, e)) = (a, b);
+    let det = d[0] * (-e[1]) - d[1] * (-e[0]);
+    if det.abs() < 1e-6 {
+        return None;
+    }
+    let (rx, ry) = (q[0] - p[0], q[1] - p[1]);
+    let t = (rx * (-e[1]) - ry * (-e[0])) / det;
+    Some([p[0] + t * d[0], p[1] + t * d[1]])
+}
+
+/// The screen of `size` (metres) whose corners `-x-y, +x-y, +x+y, -x+y` the sensor sees at
+/// `corners` (pixels): the homography from the screen's plane to the image, decomposed with
+/// the intrinsics. `None` when it is degenerate or puts the screen behind the sensor.
+pub fn screen_from_corners(
+    spec: &SensorSpec,
+    corners: &[[f64; 2]; 4],
+    size: [f64; 2],
+) -> Option<ScreenInCamera> {
+    let (hw, hh) = (size[0] / 2.0, size[1] / 2.0);
+    let plane = [[-hw, -hh], [hw, -hh], [hw, hh], [-hw, hh]];
+    // Normalised image coordinates, so that the homography is K^-1 H directly.
+    let seen: Vec<[f64; 2]> = corners
+        .iter()
+        .map(|c| {
+            let r = spec.intrinsics.ray_camera(c[0], c[1]);
+            [r[0], r[1]]
+        })
+        .collect();
+    // h33 = 1; eight equations in the other eight entries.
+    let mut a = nalgebra::SMatrix::<f64, 8, 8>::zeros();
+    let mut b = nalgebra::SVector::<f64, 8>::zeros();
+    for k in 0..4 {
+        let ([x, y], [u, v]) = (plane[k], seen[k]);
+        a.set_row(
+            2 * k,
+            &nalgebra::SMatrix::<f64, 1, 8>::from_row_slice(&[
+                x,
+                y,
+                1.0,
+                0.0,
+                0.0,
+                0.0,
+                -u * x,
+                -u * y,
+            ]),
+        );
+        a.set_row(
+            2 * k + 1,
+            &nalgebra::SMatrix::<f64, 1, 8>::from_row_slice(&[
+                0.0,
+                0.0,
+                0.0,
+                x,
+                y,
+                1.0,
+                -v * x,
+                -v * y,
+            ]),
+        );
+        b[2 * k] = u;
+        b[2 * k + 1] = v;
+    }
+    let hvec = a.lu().solve(&b)?;
+    let m = Matrix3::new(
+        hvec[0], hvec[1], hvec[2], hvec[3], hvec[4], hvec[5], hvec[6], hvec[7], 1.0,
+    );
+    let (c1, c2, c3) = (
+        m.column(0).into_owned(),
+        m.column(1).into_owned(),
+        m.column(2).into_owned(),
+    );
+    let mut scale = 2.0 / (c1.norm() + c2.norm());
+    if !scale.is_finite() {
+        return None;
+    }
+    if c3.z * scale < 0.0 {
+        scale = -scale;
+    }
+    let (r1, r2, t) = (c1 * scale, c2 * scale, c3 * scale);
+    let approx = Matrix3::from_columns(&[r1, r2, r1.cross(&r2)]);
+    let svd = approx.svd(true, true);
+    let r = svd.u? * svd.v_t?;
+    if r.determinant() < 0.0 {
+        return None;
+    }
+    // The normal (the third axis) points away from the sensor.
+    if r.column(2).dot(&t) < 0.0 {
+        return None;
+    }
+    Some(ScreenInCamera {
+        centre: t,
+        axes: r,
+        size,
+    })
+}
+
+/// Every frame's pose in the screen's frame, from the screen found in it; frames without one
+/// take the nearest placed frame's pose. An error when no frame shows the screen.
+pub fn initial_poses(
+    spec: &SensorSpec,
+    frames: &[PhaseFrame],
+    config: &SlabConfig,
+) -> Result<(Vec<Pose>, InitReport)> {
+    let found: Vec<Option<(ScreenInCamera, Option<Quad>)>> = frames
+        .iter()
+        .map(|f| screen_in_camera(spec, f, config))
+        .collect();
+    let placed: Vec<usize> = (0..frames.len()).filter(|&k| found[k].is_some()).collect();
+    if placed.is_empty() {
+        return Err(FieldError::Data(format!(
+            "no poses in the bundle, and none of its {} frames shows a screen outline to \
+             place the sensor by (a dark region at the image centre, inside the image, \
+             against a brighter background)",
+            frames.len()
+        )));
+    }
+    let median = |mut v: Vec<f64>| {
+        v.sort_by(f64::total_cmp);
+        v[v.len() / 2]
+    };
+    let sizes: Vec<[f64; 2]> = found.iter().flatten().map(|s| s.0.size).collect();
+    let size = [
+        median(sizes.iter().map(|s| s[0]).collect()),
+        median(sizes.iter().map(|s| s[1]).collect()),
+    ];
+    // Each placed frame's screen: the one mapping the rectangle of that size onto its
+    // outline's corners, else (no outline's sides fitted) its plane's.
+    let mut own: Vec<Option<ScreenInCamera>> = found
+        .iter()
+        .map(|f| {
+            f.map(|(plane, quad)| {
+                quad.and_then(|q| screen_from_corners(spec, &q, size))
+                    .unwrap_or(plane)
+            })
+        })
+        .collect();
+    // The outline found is a little inside the dark panel's edge (its mixed pixels drop
+    // out), so the corners put the screen a few percent too far. One frame's depth gives
+    // its distance well, if not its tilt: the median ratio of the plane's distance to the
+    // corners' sets the scale, so that the depths and the poses agree on where the
+    // screen's surface is (the slab is fitted to the depths).
+    let mut ratios: Vec<f64> = found
+        .iter()
+        .zip(&own)
+        .filter_map(|(f, o)| Some(f.as_ref()?.0.centre.norm() / o.as_ref()?.centre.norm()))
+        .filter(|r| r.is_finite())
+        .collect();
+    ratios.sort_by(f64::total_cmp);
+    let scale = ratios.get(ratios.len() / 2).copied().unwrap_or(1.0);
+    for s in own.iter_mut().flatten() {
+        s.centre *= scale;
+        s.size = [s.size[0] * scale, s.size[1] * scale];
+    }
+    let size = [size[0] * scale, size[1] * scale];
+    let raw: Vec<(usize, Vector3<f64>)> = own
+        .iter()
+        .enumerate()
+        .filter_map(|(k, s)| s.map(|s| (k, s.sensor_pose().position())))
+        .collect();
+    let half_window = (frames.len() / 20).max(3);
+    let own: Vec<Option<Pose>> = own
+        .iter()
+        .enumerate()
+        .map(|(k, s)| {
+            s.map(|s| match smoothed_position(&raw, k, half_window) {
+                Some(p) => looking_at_screen(&s, p),
+                None => s.sensor_pose(),
+            })
+        })
+        .collect();
+    let poses = (0..frames.len())
+        .map(|k| {
+            let nearest = placed
+                .iter()
+                .copied()
+                .min_by_key(|&j| j.abs_diff(k))
+                .unwrap_or(k);
+            own[nearest].unwrap_or_else(|| Pose::at([0.0; 3]))
+        })
+        .collect();
+    let report = InitReport {
+        placed: placed.len(),
+        borrowed: frames.len() - placed.len(),
+        median_size_m: size,
+    };
+    Ok((poses, report))
+}
+
+/// The pose at `position` (world, the screen's frame) that sees the screen's centre along
+/// the direction `seen` observed it, with the screen's x axis as `seen` observed it
+/// turned about that direction (TRIAD: the first pair of directions held exactly).
+fn looking_at_screen(seen: &ScreenInCamera, position: Vector3<f64>) -> Pose {
+    let triad = |primary: Vector3<f64>, secondary: Vector3<f64>| {
+        let a = primary.normalize();
+        let b = a.cross(&secondary);
+        let b = if b.norm() < 1e-9 {
+            a.cross(&Vector3::y()).normalize()
+        } else {
+            b.normalize()
+        };
+        Matrix3::from_columns(&[a, b, a.cross(&b)])
+    };
+    let camera = triad(seen.centre, seen.axes.column(0).into_owned());
+    let world = triad(-position, Vector3::x());
+    let rotation = world * camera.transpose();
+    let mut iso = nalgebra::Isometry3::identity();
+    iso.rotation =
+        UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(rotation));
+    iso.translation.vector = position;
+    Pose::from_isometry(&iso)
+}
+
+/// The position at frame `k` of a robust local quadratic through the frames' `raw`
+/// positions within `half_window` frames (tricube weights in time, two rounds of bisquare
+/// weights against outliers); `None` with fewer than four frames in the window.
+fn smoothed_position(
+    raw: &[(usize, Vector3<f64>)],
+    k: usize,
+    half_window: usize,
+) -> Option<Vector3<f64>> {
+    let near: Vec<(f64, Vector3<f64>, f64)> = raw
+        .iter()
+        .filter(|(j, _)| j.abs_diff(k) <= half_window)
+        .map(|(j, p)| {
+            let x = (*j as f64 - k as f64) / (half_window as f64 + 1.0);
+            (x, *p, (1.0 - x.abs().powi(3)).powi(3))
+        })
+        .collect();
+    if near.len() < 4 {
+        return None;
+    }
+    let mut robust = vec![1.0; near.len()];
+    let mut fit = Vector3::zeros();
+    for round in 0..3 {
+        // Weighted least squares for a + b x + c x^2 in each coordinate; the value at x = 0
+        // is a.
+        let mut m = Matrix3::zeros();
+        let mut rhs = Matrix3::zeros();
+        for ((x, p, w), r) in near.iter().zip(&robust) {
+            let basis = Vector3::new(1.0, *x, x * x);
+            m += basis * basis.transpose() * (w * r);
+            rhs += basis * p.transpose() * (w * r);
+        }
+        let coef = m.try_inverse()? * rhs;
+        fit = coef.row(0).transpose();
+        if round == 2 {
+            break;
+        }
+        let residuals: Vec<f64> = near
+            .iter()
+            .map(|(x, p, _)| {
+                let basis = Vector3::new(1.0, *x, x * x);
+                (p - coef.transpose() * basis).norm()
+            })
+            .collect();
+        let mut sorted = residuals.clone();
+        sorted.sort_by(f64::total_cmp);
+        let scale = 6.0 * sorted[sorted.len() / 2].max(1e-6);
+        for (r, e) in robust.iter_mut().zip(&residuals) {
+            let u = (e / scale).min(1.0);
+            *r = (1.0 - u * u).powi(2);
+        }
+    }
+    Some(fit)
+}
+
+/// The convex hull of `points`, counter-clockwise (Andrew's monotone chain).
+fn convex_hull(mut points: Vec<[f64; 2]>) -> Vec<[f64; 2]> {
+    points.sort_by(|a, b| a[0].total_cmp(&b[0]).then(a[1].total_cmp(&b[1])));
+    points.dedup();
+    if points.len() < 3 {
+        return points;
+    }
+    let cross = |o: [f64; 2], a: [f64; 2], b: [f64; 2]| {
+        (a[0] - o[0]) * (b[1] - o[1]) - (a[1] - o[1]) * (b[0] - o[0])
+    };
+    let mut hull: Vec<[f64; 2]> = Vec::with_capacity(points.len() * 2);
+    for pass in 0..2 {
+        let start = hull.len();
+        let iter: Box<dyn Iterator<Item = &[f64; 2]>> = if pass == 0 {
+            Box::new(points.iter())
+        } else {
+            Box::new(points.iter().rev())
+        };
+        for &p in iter {
+            while hull.len() >= start + 2
+                && cross(hull[hull.len() - 2], hull[hull.len() - 1], p) <= 0.0
+            {
+                hull.pop();
+            }
+            hull.push(p);
+        }
+        hull.pop();
+    }
+    hull
+}
+
+/// A rectangle in the plane: centre, the direction of its first side (radians) and its
+/// side lengths.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct Rectangle {
+    centre: [f64; 2],
+    angle: f64,
+    size: [f64; 2],
+}
+
+/// The rectangle of least area around a convex polygon: one of its sides lies along one of
+/// the polygon's edges.
+fn min_area_rectangle(hull: &[[f64; 2]]) -> Option<Rectangle> {
+    if hull.len() < 3 {
+        return None;
+    }
+    let mut best: Option<(f64, Rectangle)> = None;
+    for k in 0..hull.len() {
+        let (p, q) = (hull[k], hull[(k + 1) % hull.len()]);
+        let (dx, dy) = (q[0] - p[0], q[1] - p[1]);
+        let len = dx.hypot(dy);
+        if len < 1e-12 {
+            continue;
+        }
+        let (c, s) = (dx / len, dy / len);
+        let (mut lo, mut hi) = ([f64::INFINITY; 2], [f64::NEG_INFINITY; 2]);
+        for v in hull {
+            let a = v[0] * c + v[1] * s;
+            let b = -v[0] * s + v[1] * c;
+            lo = [lo[0].min(a), lo[1].min(b)];
+            hi = [hi[0].max(a), hi[1].max(b)];
+        }
+        let size = [hi[0] - lo[0], hi[1] - lo[1]];
+        let area = size[0] * size[1];
+        if best.as_ref().is_none_or(|(a, _)| area < *a) {
+            let (ma, mb) = ((lo[0] + hi[0]) / 2.0, (lo[1] + hi[1]) / 2.0);
+            best = Some((
+                area,
+                Rectangle {
+                    centre: [ma * c - mb * s, ma * s + mb * c],
+                    angle: s.atan2(c),
+                    size,
+                },
+            ));
+        }
+    }
+    best.map(|b| b.1)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_least_rectangle_of_a_turned_rectangle_is_itself() {
+        let (c, s) = (0.3f64.cos(), 0.3f64.sin());
+        let corners = [[-0.04, -0.07], [0.04, -0.07], [0.04, 0.07], [-0.04, 0.07]];
+        let mut points: Vec<[f64; 2]> = corners
+            .iter()
+            .map(|p| [0.01 + p[0] * c - p[1] * s, -0.02 + p[0] * s + p[1] * c])
+            .collect();
+        // Points inside do not change the hull.
+        points.push([0.01, -0.02]);
+        points.push([0.02, -0.01]);
+        let hull = convex_hull(points);
+        assert_eq!(hull.len(), 4);
+        let r = min_area_rectangle(&hull).expect("a rectangle");
+        assert!((r.centre[0] - 0.01).abs() < 1e-12 && (r.centre[1] + 0.02).abs() < 1e-12);
+        let mut size = r.size;
+        size.sort_by(f64::total_cmp);
+        assert!((size[0] - 0.08).abs() < 1e-12 && (size[1] - 0.14).abs() < 1e-12);
+        // The first side lies along one of the rectangle's, modulo a quarter turn.
+        let turn = (r.angle - 0.3).rem_euclid(std::f64::consts::FRAC_PI_2);
+        assert!(
+            turn.min(std::f64::consts::FRAC_PI_2 - turn) < 1e-9,
+            "{}",
+            r.angle
+        );
+    }
+
+    #[test]
+    fn a_screen_seen_from_a_pose_gives_that_pose_back() {
+        let axes = Matrix3::from_columns(&[
+            Vector3::new(0.99, 0.1, 0.0).normalize(),
+            Vector3::new(-0.1, 0.99, 0.05).normalize(),
+            Vector3::new(0.0, -0.05, 1.0).normalize(),
+        ]);
+        // Orthonormalise the columns (Gram-Schmidt) so they form a rotation.
+        let z = axes.column(2).into_owned();
+        let x = (axes.column(0) - z * z.dot(&axes.column(0))).normalize();
+        let y = z.cross(&x);
+        let s = ScreenInCamera {
+            centre: Vector3::new(0.01, -0.02, 0.35),
+            axes: Matrix3::from_columns(&[x, y, z]),
+            size: [0.07, 0.15],
+        };
+        let pose = s.sensor_pose();
+        // The screen's centre (world origin) is at `centre` in the camera's frame, and its
+        // normal (world z) is the third axis.
+        let c = pose.world_to_camera(&Vector3::zeros());
+        assert!((c - s.centre).norm() < 1e-12, "{c:?}");
+        let n = pose.isometry().rotation.inverse() * Vector3::z();
+        assert!((n - z).norm() < 1e-12, "{n:?}");
+    }
+}

@@ -1,0 +1,226 @@
+//! Pose refinement (paper, end of section 4.4): a small se(3) correction per frame, trained
+//! with the field through the renderer, and fitted afterwards for frames the field never saw
+//! (the held-out frames) with the field frozen.
+//!
+//! A correction is a rotation vector about the sensor's centre and a translation, both in the
+//! slab's local frame (`crate::render::RayShift`). Its parameters are in milliradians and
+//! millimetres, so that one optimiser step of the order of the learning rate is a fraction
+//! of a pixel. During training the corrections are centred over the frames: moving every
+//! pose one way and the field the other changes no rendering, so that common part is fixed
+//! at zero and the held-out frames, which keep the tracked poses' common error, stay
+//! consistent with the field.
+
+use burn::module::{Module, Param};
+use burn::optim::{AdamConfig, GradientsParams};
+use burn::prelude::*;
+use burn::tensor::TensorData;
+use nalgebra::{UnitQuaternion, Vector3};
+use nirf_tof::Pose;
+use nirf_tof::seeded_rng::SeededRng;
+use serde::{Deserialize, Serialize};
+
+use crate::render::{RayBatch, RayShift, render_shifted};
+use crate::scan::ScanData;
+use crate::slab::ScreenSlab;
+use crate::training::{Trainer, TrainingSet};
+
+/// A pose correction: rotation vector (radians) then translation (metres), slab-local frame.
+pub type PoseOffset = [f64; 6];
+
+/// How poses are refined.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct PoseRefineConfig {
+    /// Adam learning rate of the corrections during training, in milliradians and
+    /// millimetres per step.
+    pub learning_rate: f64,
+    /// The step at which refinement starts: before it the field has not yet learnt what the
+    /// frames see, and the poses' gradients point nowhere.
+    pub start: usize,
+    /// Steps of the held-out frames' fit, with the field frozen.
+    pub heldout_steps: usize,
+    /// Adam learning rate of that fit, milliradians and millimetres per step.
+    pub heldout_learning_rate: f64,
+    /// Rays per step of the held-out frames' fit.
+    pub heldout_batch_rays: usize,
+}
+
+impl Default for PoseRefineConfig {
+    fn default() -> Self {
+        Self {
+            learning_rate: 0.2,
+            start: 150,
+            heldout_steps: 60,
+            heldout_learning_rate: 0.15,
+            heldout_batch_rays: 768,
+        }
+    }
+}
+
+/// Per-frame pose corrections, trainable.
+#[derive(Module, Debug)]
+pub struct PoseOffsets {
+    /// Rotation vectors about each sensor's centre, slab-local frame, milliradians,
+    /// `[frames, 3]`.
+    pub rotation_mrad: Param<Tensor<2>>,
+    /// Translations, slab-local frame, millimetres, `[frames, 3]`.
+    pub translation_mm: Param<Tensor<2>>,
+}
+
+impl PoseOffsets {
+    /// No correction for `frames` frames.
+    pub fn zeros(frames: usize, device: &Device) -> Self {
+        let frames = frames.max(1);
+        Self {
+            rotation_mrad: Param::from_tensor(Tensor::zeros([frames, 3], device)),
+            translation_mm: Param::from_tensor(Tensor::zeros([frames, 3], device)),
+        }
+    }
+
+    /// The corrections in radians and metres, `[frames, 3]` each; `centred` removes their
+    /// mean over the frames.
+    pub fn effective(&self, centred: bool) -> (Tensor<2>, Tensor<2>) {
+        let scale = |t: Tensor<2>| {
+            let t = t.mul_scalar(1e-3);
+            if centred {
+                let mean = t.clone().mean_dim(0);
+                t - mean
+            } else {
+                t
+            }
+        };
+        (
+            scale(self.rotation_mrad.val()),
+            scale(self.translation_mm.val()),
+        )
+    }
+
+    /// The shift of rays whose frames are `rows` (indices into these corrections).
+    pub fn shift(&self, rows: &[i64], centred: bool, device: &Device) -> RayShift {
+        let (rotation, translation) = self.effective(centred);
+        let idx = Tensor::<1, Int>::from_data(TensorData::new(rows.to_vec(), [rows.len()]), device);
+        RayShift {
+            rotation: rotation.select(0, idx.clone()),
+            translation: translation.select(0, idx),
+        }
+    }
+
+    /// The corrections' values, one per frame.
+    pub fn values(&self, centred: bool) -> Vec<PoseOffset> {
+        let (rotation, translation) = self.effective(centred);
+        let read = |t: Tensor<2>| t.into_data().try_to_vec::<f32>().unwrap_or_default();
+        let (r, t) = (read(rotation), read(translation));
+        r.chunks_exact(3)
+            .zip(t.chunks_exact(3))
+            .map(|(r, t)| {
+                [
+                    f64::from(r[0]),
+                    f64::from(r[1]),
+                    f64::from(r[2]),
+                    f64::from(t[0]),
+                    f64::from(t[1]),
+                    f64::from(t[2]),
+                ]
+            })
+            .collect()
+    }
+}
+
+/// `pose` moved by `offset`, a correction in `slab`'s local frame: the sensor moves by the
+/// translation and turns about its centre by the rotation vector (exactly, where the
+/// renderer takes it to first order).
+pub fn apply_offset(pose: &Pose, slab: &ScreenSlab, offset: &PoseOffset) -> Pose {
+    let frame = slab.local_to_world.isometry().rotation;
+    let w = frame * Vector3::new(offset[0], offset[1], offset[2]);
+    let t = frame * Vector3::new(offset[3], offset[4], offset[5]);
+    let mut iso = pose.isometry();
+    iso.translation.vector += t;
+    iso.rotation = UnitQuaternion::from_scaled_axis(w) * iso.rotation;
+    Pose::from_isometry(&iso)
+}
+
+/// Fits one correction per row to the rays of `set` with `trainer`'s field frozen: ray `i`
+/// belongs to row `rows[i]` (of `row_count`). Returns the corrections (not centred: each
+/// row is fitted on its own). This is how frames the field was not trained on get their
+/// poses: their measurements place the sensor, the field stays as trained.
+pub fn fit_frozen(
+    trainer: &Trainer,
+    set: &TrainingSet,
+    rows: &[i64],
+    row_count: usize,
+    config: &PoseRefineConfig,
+    seed: u64,
+) -> Vec<PoseOffset> {
+    let device = trainer.device().clone();
+    let field = trainer.field.clone().no_grad();
+    let mut offsets = PoseOffsets::zeros(row_count, &device);
+    let n = set.rays.len();
+    if n == 0 || config.heldout_steps == 0 {
+        return offsets.values(false);
+    }
+    let mut optim = AdamConfig::new().init();
+    let mut rng = SeededRng::new(seed, &[0x9057]);
+    let b = config.heldout_batch_rays.min(n).max(1);
+    for _ in 0..config.heldout_steps {
+        let idx: Vec<usize> = (0..b)
+            .map(|_| (rng.uniform() * n as f64) as usize % n)
+            .collect();
+        let rays: RayBatch = set.rays.select(&idx);
+        let batch_rows: Vec<i64> = idx.iter().map(|&i| rows[i]).collect();
+        let shift = offsets.shift(&batch_rows, false, &device);
+        let out = render_shifted(
+            &field,
+            &trainer.field_config,
+            &trainer.grid,
+            &trainer.sampling,
+            &rays,
+            Some(&shift),
+            Some(&mut rng),
+            &device,
+        );
+        let y1: Vec<f32> = idx.iter().map(|&i| set.p1[i]).collect();
+        let y2: Vec<f32> = idx.iter().map(|&i| set.p2[i]).collect();
+        let loss = trainer.data_loss(out.p1, out.p2, y1, y2);
+        let mut grads = loss.backward();
+        let g = GradientsParams::from_module(&mut grads, &offsets);
+        offsets = optim.step(config.heldout_learning_rate, offsets, g);
+    }
+    offsets.values(false)
+}
+
+/// Every frame's refined pose: the training frames' from `trainer`'s corrections, the
+/// held-out frames' fitted to their own measurements with the field frozen
+/// ([`fit_frozen`]). Without refinement the poses are `data`'s.
+pub fn refined_poses(trainer: &Trainer, data: &ScanData, seed: u64) -> Vec<Pose> {
+    let (Some(offsets), Some(config)) = (trainer.pose_offsets(), trainer.config.pose_refinement)
+    else {
+        return data.poses.clone();
+    };
+    let mut poses: Vec<Pose> = data
+        .poses
+        .iter()
+        .enumerate()
+        .map(|(k, p)| match offsets.get(k) {
+            Some(o) if !data.heldout.contains(&k) => apply_offset(p, &data.slab, o),
+            _ => *p,
+        })
+        .collect();
+    let mut set = TrainingSet::default();
+    let mut rows = Vec::new();
+    for (row, &k) in data.heldout.iter().enumerate() {
+        let Some(f) = data.frames.get(k) else {
+            continue;
+        };
+        set.rays.extend(&f.rays);
+        set.p1.extend(f.p1.iter().map(|v| v / data.amplitude_ref));
+        set.p2.extend(f.p2.iter().map(|v| v / data.amplitude_ref));
+        rows.extend(std::iter::repeat_n(row as i64, f.rays.len()));
+    }
+    let fitted = fit_frozen(trainer, &set, &rows, data.heldout.len(), &config, seed);
+    for (&k, o) in data.heldout.iter().zip(&fitted) {
+        if let Some(p) = poses.get_mut(k) {
+            *p = apply_offset(p, &data.slab, o);
+        }
+    }
+    poses
+}
