@@ -15,7 +15,8 @@
 //! pixels' depths scatter by 10-40 cm, and a plane over some 70 x 35 pixels is then tilted
 //! by 4 to 25 degrees (measured on simulated phones). Posed from that plane alone, the
 //! screen's corners land up to 8 pixels from where the frame shows them. The outline is
-//! sharper: a line is fitted to each of its four sides in the image, and the pose is the
+//! sharper: a line is fitted to each of its four sides in the image (through sub-pixel
+//! points, where the amplitude crosses halfway from panel to background), and the pose is the
 //! one that maps the screen's rectangle (its size the median over the frames, as one plane
 //! per frame measures it) onto those four corners (the plane-to-image homography,
 //! decomposed with the intrinsics). The plane's fit gives the first guess, the rectangle's
@@ -158,7 +159,7 @@ pub fn screen_in_camera(
         let (u, v) = spec.intrinsics.project([p.x, p.y, p.z])?;
         guess[k] = [u, v];
     }
-    let quad = fit_quad(&region, w, spec.height as usize, guess);
+    let quad = fit_quad(&region, &frame.amplitude, w, spec.height as usize, guess);
     Some((screen, quad))
 }
 
@@ -167,20 +168,59 @@ pub fn screen_in_camera(
 /// side of `guess` it lies nearest, those near a corner left out; two rounds, the second
 /// against the first's quadrilateral, dropping points over a pixel and a half from their
 /// line. `None` when a side has too few points or two sides do not meet.
-fn fit_quad(region: &[bool], w: usize, h: usize, guess: [[f64; 2]; 4]) -> Option<[[f64; 2]; 4]> {
+fn fit_quad(
+    region: &[bool],
+    amplitude: &[f32],
+    w: usize,
+    h: usize,
+    guess: [[f64; 2]; 4],
+) -> Option<[[f64; 2]; 4]> {
+    let mut inside: Vec<f32> = region
+        .iter()
+        .zip(amplitude)
+        .filter(|(r, _)| **r)
+        .map(|(_, a)| *a)
+        .collect();
+    if inside.is_empty() {
+        return None;
+    }
+    inside.sort_by(f32::total_cmp);
+    let panel = f64::from(inside[inside.len() / 2]);
+    let at = |u: i64, v: i64| -> Option<f64> {
+        (u >= 0 && v >= 0 && u < w as i64 && v < h as i64)
+            .then(|| f64::from(amplitude[v as usize * w + u as usize]))
+    };
     let mut edge = Vec::new();
     for (i, _) in region.iter().enumerate().filter(|(_, r)| **r) {
-        let (u, v) = (i % w, i / w);
+        let (u, v) = ((i % w) as i64, (i / w) as i64);
         for (du, dv) in [(-1i64, 0i64), (1, 0), (0, -1), (0, 1)] {
-            let (nu, nv) = (u as i64 + du, v as i64 + dv);
+            let (nu, nv) = (u + du, v + dv);
             let outside = nu < 0
                 || nv < 0
                 || nu >= w as i64
                 || nv >= h as i64
                 || !region[nv as usize * w + nu as usize];
-            if outside {
-                edge.push([u as f64 + 0.5 * du as f64, v as f64 + 0.5 * dv as f64]);
+            if !outside {
+                continue;
             }
+            // Sub-pixel: where the amplitude, read along the step from the last panel
+            // pixel through the next two, crosses halfway from the panel's level to the
+            // background's two pixels out (the first one out mixes panel and wall).
+            let crossing = match (at(u, v), at(nu, nv), at(nu + du, nv + dv)) {
+                (Some(a0), Some(a1), Some(a2)) if a2 > panel => {
+                    let mid = 0.5 * (panel + a2);
+                    if a1 >= mid {
+                        ((mid - a0) / (a1 - a0).max(1e-9)).clamp(0.0, 1.0)
+                    } else {
+                        1.0 + ((mid - a1) / (a2 - a1).max(1e-9)).clamp(0.0, 1.0)
+                    }
+                }
+                _ => 0.5,
+            };
+            edge.push([
+                u as f64 + crossing * du as f64,
+                v as f64 + crossing * dv as f64,
+            ]);
         }
     }
     let distance = |p: [f64; 2], a: [f64; 2], b: [f64; 2]| {

@@ -231,6 +231,31 @@ fn four_corners_find_the_screen_on_a_steel_wall_where_the_finder_alone_cannot() 
 }
 
 /// Both stages with a small field trained first (150 steps on 60 frames).
+#[test]
+fn a_scan_without_poses_is_placed_from_its_screen_and_its_camera_found() {
+    let dir = tempfile::tempdir().expect("tmp");
+    let scan = simulate_with(dir.path(), "scan", &["--seed", "11", "--no-poses"]);
+    let out = nirf(&["detect", &scan, "--stages", "s1", "--json"]);
+    assert!(out.status.success(), "{}", text(&out));
+    let found: serde_json::Value = serde_json::from_slice(&out.stdout).expect("JSON");
+    let truth: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(dir.path().join("scan.truth.json")).expect("truth"))
+            .expect("truth JSON");
+    // The poses found put the world in the screen's frame, which is the simulator's: the
+    // detection is compared where it is.
+    let camera = &truth["cameras"][0]["position_m"];
+    let nearest = found["cameras"]
+        .as_array()
+        .expect("list")
+        .iter()
+        .map(|c| distance(&c["position_m"], camera))
+        .fold(f64::INFINITY, f64::min);
+    assert!(
+        nearest < 0.008,
+        "nearest detection {nearest} m from the camera: {found}"
+    );
+}
+
 fn detect_both_stages(scan: &str) -> serde_json::Value {
     let out = nirf(&[
         "detect",
