@@ -249,7 +249,11 @@ pub fn fit(bundle: &Bundle, settings: &FitSettings) -> anyhow::Result<Fitted> {
     // The held-out frames' poses are fitted with the field frozen; every frame's rays then
     // follow its refined pose.
     let unrefined_poses = data.poses.clone();
-    let data = data.with_poses(refined_poses(&trainer, &data, settings.seed));
+    let data = if settings.refine_poses {
+        data.with_poses(refined_poses(&trainer, &data, settings.seed))
+    } else {
+        data
+    };
     let seconds = start.elapsed().as_secs_f64();
     let meta = CheckpointMeta {
         format: CHECKPOINT_FORMAT.into(),

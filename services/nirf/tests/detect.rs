@@ -61,6 +61,16 @@ fn on_screen(a: &serde_json::Value, b: &serde_json::Value, truth: &serde_json::V
     lateral
 }
 
+/// How far the detection nearest to `camera` (a position) lies from it, metres.
+fn nearest_detection(found: &serde_json::Value, camera: &serde_json::Value) -> f64 {
+    found["cameras"]
+        .as_array()
+        .expect("a list of cameras")
+        .iter()
+        .map(|c| distance(&c["position_m"], camera))
+        .fold(f64::INFINITY, f64::min)
+}
+
 fn distance(a: &serde_json::Value, b: &serde_json::Value) -> f64 {
     (0..3)
         .map(|k| {
@@ -106,10 +116,7 @@ fn the_coarse_stage_puts_a_detection_on_the_hidden_camera_of_a_phone_scan() {
             .expect("truth JSON");
     let camera = &truth["cameras"][0]["position_m"];
     let cameras = found["cameras"].as_array().expect("list");
-    let nearest = cameras
-        .iter()
-        .map(|c| distance(&c["position_m"], camera))
-        .fold(f64::INFINITY, f64::min);
+    let nearest = nearest_detection(&found, camera);
     // Within the match radius of a phone (8 mm).
     assert!(
         nearest < 0.008,
@@ -244,12 +251,7 @@ fn a_scan_without_poses_is_placed_from_its_screen_and_its_camera_found() {
     // The poses found put the world in the screen's frame, which is the simulator's: the
     // detection is compared where it is.
     let camera = &truth["cameras"][0]["position_m"];
-    let nearest = found["cameras"]
-        .as_array()
-        .expect("list")
-        .iter()
-        .map(|c| distance(&c["position_m"], camera))
-        .fold(f64::INFINITY, f64::min);
+    let nearest = nearest_detection(&found, camera);
     assert!(
         nearest < 0.008,
         "nearest detection {nearest} m from the camera: {found}"
