@@ -188,8 +188,12 @@ pub fn render_shifted(
         }
     }
     // The rays as shifted (their host values; the tensors come back below for gradients).
-    let (origins, ray_dirs) = match shift {
-        None => (rays.origins.clone(), rays.dirs.clone()),
+    // Unshifted rays are read where they are; shifted ones are copied and moved.
+    let (origins, ray_dirs): (std::borrow::Cow<[f32]>, std::borrow::Cow<[f32]>) = match shift {
+        None => (
+            std::borrow::Cow::Borrowed(&rays.origins),
+            std::borrow::Cow::Borrowed(&rays.dirs),
+        ),
         Some(sh) => {
             let (w, tr) = (host_values(&sh.rotation), host_values(&sh.translation));
             let mut o = rays.origins.clone();
@@ -208,7 +212,7 @@ pub fn render_shifted(
                     }
                 }
             }
-            (o, d)
+            (o.into(), d.into())
         }
     };
     let [nx, ny, nz] = config.grid;
