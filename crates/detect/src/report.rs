@@ -12,7 +12,7 @@ use nirf_tof::preview::{RgbImage, amplitude_preview, sequential};
 use nirf_tof::{PhaseFrame, Pose, SensorSpec};
 
 use crate::canvas::Canvas;
-use crate::detector::DetectionRun;
+use crate::detector::{DetectionRun, TrainedField, ray_through};
 use crate::fine::return_profile;
 use crate::grid::Cell;
 
@@ -235,4 +235,58 @@ pub fn render_report(run: &DetectionRun, inputs: &ReportInputs<'_>) -> RgbImage 
     }
     let cols = panels.len();
     RgbImage::montage(&panels, cols, 8)
+}
+
+/// The report of `run`: the backdrop is the middle frame of the strongest camera's (or, with
+/// none, the strongest suspicious cell's) time slots; the ray plots come from the field when
+/// one is given (for up to three cameras, else the suspicious cell).
+pub fn run_report(
+    run: &DetectionRun,
+    spec: &SensorSpec,
+    frames: &[PhaseFrame],
+    poses: &[Pose],
+    trained: Option<&TrainedField<'_>>,
+) -> RgbImage {
+    let mut shown: Vec<([f64; 2], Vec<usize>)> = run
+        .detections
+        .cameras
+        .iter()
+        .take(3)
+        .filter_map(|c| {
+            let v = run.verdicts.iter().find(|v| v.cell.cell == c.cell)?;
+            Some((v.cell.uv, v.agreeing_slots.clone()))
+        })
+        .collect();
+    if shown.is_empty() {
+        shown.extend(
+            run.coarse
+                .suspicious
+                .first()
+                .map(|c| (c.uv, c.slots.clone())),
+        );
+    }
+    let slot = shown
+        .first()
+        .and_then(|(_, slots)| slots.get(slots.len() / 2).copied())
+        .unwrap_or(frames.len() / 2)
+        .min(frames.len().saturating_sub(1));
+    let profiles = match trained {
+        Some(t) => shown
+            .iter()
+            .filter_map(|(uv, slots)| {
+                let s = slots.get(slots.len() / 2).copied().unwrap_or(slot);
+                ray_through(*uv, s, &run.screen, t)
+            })
+            .collect(),
+        None => Vec::new(),
+    };
+    render_report(
+        run,
+        &ReportInputs {
+            spec,
+            frame: &frames[slot],
+            pose: &poses[slot],
+            profiles,
+        },
+    )
 }

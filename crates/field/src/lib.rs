@@ -15,6 +15,7 @@
 //! - [`pose_refine`]: per-frame se(3) pose corrections trained with the field;
 //! - [`render`]: rays through the field composited into phase outputs;
 //! - [`training`]: the loss and the optimiser loop;
+//! - [`fit`]: a bundle to a trained field in one call (what the CLI and the worker share);
 //! - [`query`]: the field along any ray, for the detector;
 //! - [`scan`]: a bundle made ready for training, and the field's layout over its slab;
 //! - [`quality`]: held-out frames scored against the noise-free truth;
@@ -27,6 +28,7 @@ pub mod checkpoint;
 pub mod density;
 pub mod device;
 pub mod error;
+pub mod fit;
 pub mod model;
 pub mod outline_align;
 pub mod pose_init;

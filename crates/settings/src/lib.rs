@@ -120,7 +120,7 @@ impl Layers {
                 source,
             })?;
             self.apply_file(&mut value, &text, &shown)?;
-            origin = format!("the settings file {shown}");
+            origin = format!("defaults, the settings file {shown}");
         }
         let mut vars: Vec<(String, String)> = env
             .into_iter()
@@ -140,7 +140,7 @@ impl Layers {
             })?;
         }
         serde_path_to_error::deserialize(value).map_err(|e| SettingsError::Invalid {
-            origin: format!("settings (defaults, {origin}, NIRF__ variables and flags)"),
+            origin: format!("settings ({origin}, NIRF__ variables and flags)"),
             message: format!("{}: {}", e.path(), e.inner()),
         })
     }

@@ -172,6 +172,12 @@ impl FrameObjects {
         format!("tenants/{tenant_id}/scans/{scan_id}/frames/{frame_index:06}.frame")
     }
 
+    /// The key of an artefact a stage derives from a scan (the trained field's files, the
+    /// train stage's report): `tenants/{t}/scans/{s}/artefacts/{name}`.
+    pub fn artefact_key(tenant_id: i64, scan_id: i64, name: &str) -> String {
+        format!("tenants/{tenant_id}/scans/{scan_id}/artefacts/{name}")
+    }
+
     fn path(&self, key: &str) -> Path {
         let mut path = self.prefix.clone();
         for part in key.split('/') {
@@ -211,6 +217,16 @@ impl FrameObjects {
             .await
             .map_err(Self::object_err(key))?;
         Ok(PutOutcome::Created)
+    }
+
+    /// Stores bytes under `key`, replacing what was there: for artefacts a stage derives
+    /// again when it is retried (frames, which devices upload, go through [`Self::put_once`]).
+    pub async fn put(&self, key: &str, bytes: Bytes) -> StoreResult<()> {
+        self.store
+            .put(&self.path(key), PutPayload::from(bytes))
+            .await
+            .map_err(Self::object_err(key))?;
+        Ok(())
     }
 
     /// Reads an object.
@@ -291,6 +307,22 @@ mod tests {
                 .join("objects/tenants/1/scans/2/frames/000003.frame")
                 .exists()
         );
+    }
+
+    #[tokio::test]
+    async fn artefacts_are_replaced_where_frames_are_not() {
+        let store = FrameObjects::in_memory();
+        let key = FrameObjects::artefact_key(4, 9, "field.bpk");
+        assert_eq!(key, "tenants/4/scans/9/artefacts/field.bpk");
+        store
+            .put(&key, Bytes::from_static(b"first fit"))
+            .await
+            .expect("put");
+        store
+            .put(&key, Bytes::from_static(b"second fit"))
+            .await
+            .expect("replace");
+        assert_eq!(store.get(&key).await.expect("get"), &b"second fit"[..]);
     }
 
     #[test]

@@ -147,6 +147,12 @@ pub fn sensor_info(sensor: &SensorDescription) -> SensorInfo {
         modulation_hz: sensor.modulation_hz,
         full_scale: sensor.full_scale,
         fov_deg: sensor.fov_deg,
+        intrinsics: sensor.intrinsics.map(|k| nirf_rpc::v1::Intrinsics {
+            fx: k.fx,
+            fy: k.fy,
+            cx: k.cx,
+            cy: k.cy,
+        }),
     }
 }
 

@@ -387,6 +387,13 @@ async fn a_nimbus_stream_is_captured_and_uploaded() {
     .expect("connect");
     let described = source.sensor();
     assert_eq!((described.width, described.height), (width, height));
+    // The stream's region is a centred crop of the sensor: its principal point moved with it.
+    let k = described.intrinsics.expect("the Nimbus's intrinsics");
+    assert!(
+        (k.cx - (f64::from(width) - 1.0) / 2.0).abs() < 1e-9
+            && (k.cy - (f64::from(height) - 1.0) / 2.0).abs() < 1e-9,
+        "{k:?}"
+    );
     let report = agent
         .capture_and_upload(source, &spec.describe(), "nimbus-1")
         .await

@@ -447,14 +447,38 @@ fn sensor_json(s: &nirf_rpc::v1::SensorInfo) -> Result<serde_json::Value, Status
     if s.model.is_empty() || s.model.len() > 64 {
         return bad("model: expected 1 to 64 characters".into());
     }
-    Ok(serde_json::json!({
+    let mut sensor = serde_json::json!({
         "model": s.model,
         "width": s.width,
         "height": s.height,
         "modulation_hz": s.modulation_hz,
         "full_scale": s.full_scale,
         "fov_deg": s.fov_deg,
-    }))
+    });
+    if let Some(k) = &s.intrinsics {
+        let focal = |v: f64| v.is_finite() && v > 0.0;
+        if !focal(k.fx) || !focal(k.fy) {
+            return bad(format!(
+                "intrinsics: focal lengths fx {} and fy {}, expected positive pixels",
+                k.fx, k.fy
+            ));
+        }
+        let inside = |v: f64, size: u32| v.is_finite() && (0.0..=f64::from(size)).contains(&v);
+        if !inside(k.cx, s.width) || !inside(k.cy, s.height) {
+            return bad(format!(
+                "intrinsics: principal point ({}, {}), expected inside the {} x {} image",
+                k.cx, k.cy, s.width, s.height
+            ));
+        }
+        sensor["intrinsics"] =
+            serde_json::json!({ "fx": k.fx, "fy": k.fy, "cx": k.cx, "cy": k.cy });
+    } else if !(s.fov_deg.is_finite() && s.fov_deg > 0.0 && s.fov_deg < 180.0) {
+        return bad(format!(
+            "fov_deg {}, expected 0 to 180 degrees when no intrinsics are given",
+            s.fov_deg
+        ));
+    }
+    Ok(sensor)
 }
 
 #[tonic::async_trait]
@@ -647,6 +671,54 @@ impl Ingest for IngestService {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn sensor_intrinsics_are_kept_when_sound_and_refused_by_name_when_not() {
+        let good = nirf_rpc::v1::SensorInfo {
+            model: "nimbus3d".into(),
+            width: 352,
+            height: 286,
+            modulation_hz: 11.78e6,
+            full_scale: 4095,
+            fov_deg: 66.0,
+            intrinsics: Some(nirf_rpc::v1::Intrinsics {
+                fx: 271.0,
+                fy: 280.6,
+                cx: 175.5,
+                cy: 142.5,
+            }),
+        };
+        let json = sensor_json(&good).expect("sound");
+        assert_eq!(json["intrinsics"]["fy"], 280.6);
+        let bad_focal = nirf_rpc::v1::SensorInfo {
+            intrinsics: Some(nirf_rpc::v1::Intrinsics {
+                fx: -1.0,
+                ..good.intrinsics.expect("some")
+            }),
+            ..good.clone()
+        };
+        let outside = nirf_rpc::v1::SensorInfo {
+            intrinsics: Some(nirf_rpc::v1::Intrinsics {
+                cx: 400.0,
+                ..good.intrinsics.expect("some")
+            }),
+            ..good.clone()
+        };
+        let no_fov = nirf_rpc::v1::SensorInfo {
+            intrinsics: None,
+            fov_deg: 0.0,
+            ..good.clone()
+        };
+        for (sensor, named) in [
+            (bad_focal, "focal lengths"),
+            (outside, "principal point"),
+            (no_fov, "fov_deg"),
+        ] {
+            let status = sensor_json(&sensor).expect_err(named);
+            assert_eq!(status.code(), tonic::Code::InvalidArgument);
+            assert!(status.message().contains(named), "{}", status.message());
+        }
+    }
 
     #[test]
     fn the_stream_table_forgets_idle_devices_but_not_open_streams() {

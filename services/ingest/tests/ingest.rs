@@ -82,6 +82,7 @@ fn sensor() -> SensorInfo {
         modulation_hz: 20e6,
         full_scale: 4095,
         fov_deg: 66.0,
+        intrinsics: None,
     }
 }
 

@@ -11,7 +11,7 @@ use nirf_field::device::inference_device;
 use nirf_tof::Bundle;
 
 use crate::detect::read_scan;
-use crate::train::scan_name;
+use nirf_field::fit::scan_name;
 
 /// Arguments of `nirf bench detect`.
 #[derive(Debug, Args)]

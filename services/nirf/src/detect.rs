@@ -7,19 +7,18 @@ use std::time::Instant;
 use anyhow::{Context, bail};
 use clap::{Args, ValueEnum};
 use nirf_detect::baseline::{BaselineConfig, combined_filter};
-use nirf_detect::detector::{check_field_matches, ray_through};
-use nirf_detect::report::{ReportInputs, render_report};
+use nirf_detect::detector::check_field_matches;
+use nirf_detect::report::run_report;
 use nirf_detect::screen::Screen;
 use nirf_detect::{DetectConfig, Stages, TrainedField, detect};
 use nirf_field::checkpoint;
 use nirf_field::device::inference_device;
-use nirf_field::pose_init::initial_poses;
-use nirf_field::slab::SlabConfig;
+use nirf_field::fit::{frames_and_poses, scan_name};
 use nirf_tof::truth::{DetectedCamera, Detections, Votes};
 use nirf_tof::{Bundle, PhaseFrame, Pose};
 
 use crate::prompt::PromptArgs;
-use crate::train::{FitSettings, fit, scan_name};
+use crate::train::{FitSettings, fit};
 
 /// Which detector runs.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
@@ -74,19 +73,11 @@ pub struct DetectArgs {
 /// Reads every frame and pose of a bundle. A bundle without poses gets them from the
 /// screen's plane and outline in each frame (`nirf_field::pose_init`), as training does.
 pub fn read_scan(bundle: &Bundle) -> anyhow::Result<(Vec<PhaseFrame>, Vec<Pose>)> {
-    let m = bundle.manifest();
-    let frames = (0..bundle.len())
-        .map(|k| bundle.read_phase_frame(k))
-        .collect::<Result<Vec<_>, _>>()
+    let (frames, poses, placed) = frames_and_poses(bundle)
         .with_context(|| format!("reading the frames of {}", bundle.location()))?;
-    let poses: Vec<Pose> = if m.has_poses() {
-        m.frames.iter().filter_map(|f| f.pose).collect()
-    } else {
-        let (poses, report) = initial_poses(bundle.sensor(), &frames, &SlabConfig::default())
-            .with_context(|| format!("placing the sensor in {}", bundle.location()))?;
+    if let Some(report) = placed {
         tracing::info!(scan = %bundle.location(), placed = report.placed, borrowed = report.borrowed, "poses found from the screen");
-        poses
-    };
+    }
     Ok((frames, poses))
 }
 
@@ -143,8 +134,7 @@ pub fn baseline_detections(
     Ok((detections, trace))
 }
 
-/// Draws the report of `run` into `path`: the backdrop is the middle frame of the strongest
-/// camera's (or suspicious cell's) time slots, the ray plots come from the field.
+/// Draws the report of `run` into `path` (`nirf_detect::report::run_report`).
 fn write_report(
     path: &std::path::Path,
     run: &nirf_detect::DetectionRun,
@@ -153,49 +143,7 @@ fn write_report(
     poses: &[Pose],
     trained: Option<&TrainedField<'_>>,
 ) -> anyhow::Result<()> {
-    // Cells to show rays for: the confirmed cameras, else the strongest suspicious cell.
-    let mut shown: Vec<([f64; 2], Vec<usize>)> = run
-        .detections
-        .cameras
-        .iter()
-        .take(3)
-        .filter_map(|c| {
-            let v = run.verdicts.iter().find(|v| v.cell.cell == c.cell)?;
-            Some((v.cell.uv, v.agreeing_slots.clone()))
-        })
-        .collect();
-    if shown.is_empty() {
-        shown.extend(
-            run.coarse
-                .suspicious
-                .first()
-                .map(|c| (c.uv, c.slots.clone())),
-        );
-    }
-    let slot = shown
-        .first()
-        .and_then(|(_, slots)| slots.get(slots.len() / 2).copied())
-        .unwrap_or(frames.len() / 2)
-        .min(frames.len().saturating_sub(1));
-    let profiles = match trained {
-        Some(t) => shown
-            .iter()
-            .filter_map(|(uv, slots)| {
-                let s = slots.get(slots.len() / 2).copied().unwrap_or(slot);
-                ray_through(*uv, s, &run.screen, t)
-            })
-            .collect(),
-        None => Vec::new(),
-    };
-    let image = render_report(
-        run,
-        &ReportInputs {
-            spec,
-            frame: &frames[slot],
-            pose: &poses[slot],
-            profiles,
-        },
-    );
+    let image = run_report(run, spec, frames, poses, trained);
     std::fs::write(path, image.to_png()).with_context(|| format!("writing {}", path.display()))
 }
 
@@ -232,11 +180,14 @@ pub fn run(args: DetectArgs) -> anyhow::Result<()> {
                 (Some(&loaded.0), Some(&loaded.1))
             } else {
                 let settings = FitSettings {
-                    device: args.device.clone(),
-                    batch_rays: args.batch_rays,
-                    max_cells: args.max_cells,
-                    prompt,
-                    ..FitSettings::with_iters(args.iters)
+                    fit: nirf_field::fit::FitSettings {
+                        device: args.device.clone(),
+                        batch_rays: args.batch_rays,
+                        max_cells: args.max_cells,
+                        prompt,
+                        ..nirf_field::fit::FitSettings::with_iters(args.iters)
+                    },
+                    progress: true,
                 };
                 fitted = fit(&bundle, &settings)?;
                 (Some(&fitted.field), Some(&fitted.meta))

@@ -147,11 +147,13 @@ pub fn run(args: EvalArgs) -> anyhow::Result<()> {
         bail!("--scans must be at least 1 and --frames at least 12 (got {scans} and {frames})");
     }
     let settings = FitSettings {
-        device: args.device.clone(),
-        batch_rays: if args.quick { 1024 } else { 2048 },
-        max_cells: if args.quick { 60_000 } else { 250_000 },
+        fit: nirf_field::fit::FitSettings {
+            device: args.device.clone(),
+            batch_rays: if args.quick { 1024 } else { 2048 },
+            max_cells: if args.quick { 60_000 } else { 250_000 },
+            ..nirf_field::fit::FitSettings::with_iters(iters)
+        },
         progress: false,
-        ..FitSettings::with_iters(iters)
     };
     let stages = Stages::parse(&args.stages).context("--stages")?;
     let rows: Vec<Condition> = groups

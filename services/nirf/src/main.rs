@@ -4,6 +4,9 @@
 //! - `simulate`: `nirf simulate`, simulated scans with truth;
 //! - `inspect`: `nirf inspect`, a bundle's summary and previews;
 //! - `train`: `nirf train` and `nirf render`, the field;
+//! - `serve`: `nirf serve`, ingest and workers in one process;
+//! - `demo`: `nirf demo`, the whole service in one process on the embedded store;
+//! - `nirf worker`: a queue worker (`nirf_worker::cli`, also the `nirf-worker` binary);
 //! - `detect`: `nirf detect`, NIRF's detector or the combined-filter baseline;
 //! - `eval`: `nirf eval`, the evaluation suite and its table;
 //! - `mesh`: `nirf mesh`, the field's density as glTF;
@@ -24,6 +27,7 @@ mod bench_detect;
 mod bench_ingest;
 mod bench_queue;
 mod bench_train;
+mod demo;
 mod detect;
 mod eval;
 mod inspect;
@@ -32,6 +36,7 @@ mod migrate;
 mod progress;
 mod prompt;
 mod provision;
+mod serve;
 mod simulate;
 mod train;
 
@@ -70,6 +75,13 @@ enum Command {
     ProvisionDevice(provision::ProvisionArgs),
     /// Capture a scan and upload it to ingest (spooled, retried, resumed).
     Agent(nirf_edge_agent::cli::AgentArgs),
+    /// The whole service in one process on SQLite and a local directory: simulate a scan,
+    /// upload it through ingest, train, detect and mesh it in a worker, read the result.
+    Demo(demo::DemoArgs),
+    /// Serve ingest and queue workers in one process, on one store.
+    Serve(serve::ServeArgs),
+    /// Run a queue worker: claim scans' jobs and run their stages.
+    Worker(nirf_worker::cli::WorkerArgs),
     /// Benchmarks that print their numbers.
     #[command(subcommand)]
     Bench(bench::BenchCommand),
@@ -89,16 +101,25 @@ fn main() -> anyhow::Result<()> {
         Command::Migrate(args) => migrate::run(args),
         Command::ProvisionDevice(args) => provision::run(args),
         Command::Agent(args) => agent(args),
+        Command::Demo(args) => demo::run(args),
+        Command::Serve(args) => serve::run(args),
+        Command::Worker(args) => on_runtime(nirf_worker::cli::run(args)),
         Command::Bench(cmd) => bench::run(cmd),
     }
 }
 
-/// `nirf agent`: the edge agent on its own runtime.
-fn agent(args: nirf_edge_agent::cli::AgentArgs) -> anyhow::Result<()> {
+/// Runs `future` on a multi-threaded runtime.
+fn on_runtime<T>(
+    future: impl std::future::Future<Output = anyhow::Result<T>>,
+) -> anyhow::Result<T> {
     tokio::runtime::Builder::new_multi_thread()
         .enable_all()
         .build()
         .map_err(|e| anyhow::anyhow!("starting the async runtime: {e}"))?
-        .block_on(nirf_edge_agent::cli::run(args))
-        .map(|_| ())
+        .block_on(future)
+}
+
+/// `nirf agent`: the edge agent on its own runtime.
+fn agent(args: nirf_edge_agent::cli::AgentArgs) -> anyhow::Result<()> {
+    on_runtime(nirf_edge_agent::cli::run(args)).map(|_| ())
 }

@@ -12,9 +12,10 @@ use nirf_tof::sensor::Hdr;
 use nirf_tof::simulate::{SimulationConfig, Simulator};
 use nirf_tof::trajectory::TrackingNoise;
 
-/// Arguments of `nirf simulate`.
+/// What is simulated: the screen, its surroundings, the cameras, the sweep's length and the
+/// seed (shared by `nirf simulate` and `nirf demo`).
 #[derive(Debug, Args)]
-pub struct SimulateArgs {
+pub struct SceneArgs {
     /// Panel preset: axon20, axon30, axon40, mix4, fold4, tv65.
     #[arg(long, default_value = "axon40")]
     preset: String,
@@ -51,6 +52,13 @@ pub struct SimulateArgs {
     /// Number of frames.
     #[arg(long, default_value_t = 120)]
     frames: usize,
+}
+
+/// Arguments of `nirf simulate`.
+#[derive(Debug, Args)]
+pub struct SimulateArgs {
+    #[command(flatten)]
+    pub scene: SceneArgs,
     /// Output bundle: a directory, or a path ending in .tar.
     #[arg(long)]
     out: PathBuf,
@@ -123,68 +131,78 @@ pub fn exact_tracking() -> TrackingNoise {
     }
 }
 
+impl SceneArgs {
+    /// The simulation these arguments describe, with the simulator's defaults for the rest
+    /// (tracked poses, taps, noise-free outputs).
+    pub fn simulation(&self) -> anyhow::Result<SimulationConfig> {
+        let preset = PanelPreset::from_name(&self.preset).with_context(|| {
+            format!(
+                "--preset {}: expected one of axon20, axon30, axon40, mix4, fold4, tv65",
+                self.preset
+            )
+        })?;
+        let wall = WallMaterial::from_name(&self.wall).with_context(|| {
+            format!(
+                "--wall {}: expected one of paper, wood, steel, cement, glass",
+                self.wall
+            )
+        })?;
+        let protector =
+            Protector::parse(&self.protector).map_err(|m| anyhow::anyhow!("--protector: {m}"))?;
+        let content = Content::from_name(&self.content).with_context(|| {
+            format!("--content {}: expected off, video, static-red, static-green, static-blue or static-white", self.content)
+        })?;
+        if !self.ambient_lux.is_finite() || self.ambient_lux < 0.0 {
+            bail!(
+                "--ambient-lux {}: expected a non-negative number of lux",
+                self.ambient_lux
+            );
+        }
+        if self.frames == 0 {
+            bail!("--frames 0: expected at least one frame");
+        }
+        let mut placements: Vec<CameraPlacement> = self
+            .camera
+            .iter()
+            .map(|c| parse_camera(c))
+            .collect::<anyhow::Result<_>>()?;
+        for &id in &self.field_study_camera {
+            placements.push(
+                CameraPlacement::field_study(id)
+                    .with_context(|| format!("--field-study-camera {id}: expected 1..=18"))?,
+            );
+        }
+        Ok(SimulationConfig {
+            scene: SceneConfig {
+                preset,
+                wall,
+                ambient_lux: self.ambient_lux,
+                protector,
+                content,
+                cameras: self.cameras.max(placements.len()),
+                placements,
+                decoy_regions: self.decoys,
+            },
+            seed: self.seed,
+            frames: self.frames,
+            ..SimulationConfig::default()
+        })
+    }
+}
+
 /// Builds the simulation configuration from the command line.
 pub fn config_from_args(args: &SimulateArgs) -> anyhow::Result<SimulationConfig> {
-    let preset = PanelPreset::from_name(&args.preset).with_context(|| {
-        format!(
-            "--preset {}: expected one of axon20, axon30, axon40, mix4, fold4, tv65",
-            args.preset
-        )
-    })?;
-    let wall = WallMaterial::from_name(&args.wall).with_context(|| {
-        format!(
-            "--wall {}: expected one of paper, wood, steel, cement, glass",
-            args.wall
-        )
-    })?;
-    let protector =
-        Protector::parse(&args.protector).map_err(|m| anyhow::anyhow!("--protector: {m}"))?;
-    let content = Content::from_name(&args.content).with_context(|| {
-        format!("--content {}: expected off, video, static-red, static-green, static-blue or static-white", args.content)
-    })?;
     let encoding = Encoding::from_name(&args.encoding).with_context(|| {
         format!(
             "--encoding {}: expected taps4_u16_png, phasor_f32_npy or depth_amplitude_u16_png",
             args.encoding
         )
     })?;
-    if !args.ambient_lux.is_finite() || args.ambient_lux < 0.0 {
-        bail!(
-            "--ambient-lux {}: expected a non-negative number of lux",
-            args.ambient_lux
-        );
-    }
-    if args.frames == 0 {
-        bail!("--frames 0: expected at least one frame");
-    }
-    let mut placements: Vec<CameraPlacement> = args
-        .camera
-        .iter()
-        .map(|c| parse_camera(c))
-        .collect::<anyhow::Result<_>>()?;
-    for &id in &args.field_study_camera {
-        placements.push(
-            CameraPlacement::field_study(id)
-                .with_context(|| format!("--field-study-camera {id}: expected 1..=18"))?,
-        );
-    }
     let mut sensor_model = nirf_tof::SensorModel::default();
     if args.hdr {
         sensor_model.hdr = Some(Hdr { short_ratio: 0.3 });
     }
     Ok(SimulationConfig {
-        scene: SceneConfig {
-            preset,
-            wall,
-            ambient_lux: args.ambient_lux,
-            protector,
-            content,
-            cameras: args.cameras.max(placements.len()),
-            placements,
-            decoy_regions: args.decoys,
-        },
-        seed: args.seed,
-        frames: args.frames,
         encoding,
         write_poses: !args.no_poses,
         write_noise_free: !args.no_noise_free,
@@ -194,7 +212,7 @@ pub fn config_from_args(args: &SimulateArgs) -> anyhow::Result<SimulationConfig>
         } else {
             TrackingNoise::default()
         },
-        ..SimulationConfig::default()
+        ..args.scene.simulation()?
     })
 }
 
@@ -208,7 +226,7 @@ pub fn run(args: SimulateArgs) -> anyhow::Result<()> {
         );
     }
     let sim = Simulator::new(config);
-    let bar = crate::progress::bar(args.frames as u64, "simulate", "frames");
+    let bar = crate::progress::bar(args.scene.frames as u64, "simulate", "frames");
     let report = sim
         .write(&args.out, args.truth.as_deref(), &|| bar.inc(1))
         .with_context(|| format!("writing the scan to {}", args.out.display()))?;

@@ -1,19 +1,16 @@
 //! `nirf train` and `nirf render`: fit a field to a bundle, and render frames from it.
 
 use std::path::{Path, PathBuf};
-use std::time::Instant;
 
 use anyhow::{Context, bail};
 use clap::Args;
-use nirf_field::checkpoint::{self, CHECKPOINT_FORMAT, CheckpointMeta};
-use nirf_field::device::{inference_device, training_device};
-use nirf_field::pose_refine::{PoseRefineConfig, refined_poses};
+use nirf_field::checkpoint;
+use nirf_field::device::inference_device;
+pub use nirf_field::fit::Fitted;
+use nirf_field::pose_refine::PoseRefineConfig;
 use nirf_field::quality::{evaluate, render_counts};
 use nirf_field::render::RayBatch;
-use nirf_field::scan::{FieldLayout, LayoutConfig, ScanData};
-use nirf_field::screen_prompt::ScreenPrompt;
-use nirf_field::slab::SlabConfig;
-use nirf_field::training::{TrainConfig, Trainer};
+use nirf_field::scan::ScanData;
 use nirf_tof::preview::amplitude_preview;
 use nirf_tof::truth::Truth;
 use nirf_tof::{Bundle, PhaseFrame};
@@ -112,178 +109,32 @@ fn truth_beside(bundle: &Path) -> PathBuf {
     nirf_tof::simulate::default_truth_path(bundle)
 }
 
-/// How a field is fitted to a bundle (what `nirf train` and `nirf detect` share).
+/// How `nirf train`, `nirf detect` and `nirf eval` fit a field: the library's settings and
+/// whether to draw a progress bar.
 #[derive(Debug, Clone)]
 pub struct FitSettings {
-    /// Compute device name.
-    pub device: String,
-    /// Optimiser steps.
-    pub iters: usize,
-    /// Rays per step.
-    pub batch_rays: usize,
-    /// Adam learning rate.
-    pub lr: f64,
-    /// Halving period of the learning rate.
-    pub halve_every: usize,
-    /// Samples per ray.
-    pub samples: usize,
-    /// Grid cells at most.
-    pub max_cells: usize,
-    /// Seed.
-    pub seed: u64,
+    /// The fit itself.
+    pub fit: nirf_field::fit::FitSettings,
     /// Whether to show a progress bar.
     pub progress: bool,
-    /// The operator's prompt for where the screen is.
-    pub prompt: Option<ScreenPrompt>,
-    /// Whether poses are refined with the field.
-    pub refine_poses: bool,
-    /// Learning rate of the pose corrections (milliradians and millimetres per step).
-    pub pose_lr: f64,
-    /// Whether the field carries the specular lobe shared by the panel.
-    pub specular_lobe: bool,
-}
-
-impl FitSettings {
-    /// `nirf train`'s defaults with `iters` steps.
-    pub fn with_iters(iters: usize) -> Self {
-        Self {
-            device: "flex".into(),
-            iters,
-            batch_rays: 2048,
-            lr: 0.02,
-            halve_every: 5000,
-            samples: 64,
-            max_cells: 250_000,
-            seed: 0,
-            progress: true,
-            prompt: None,
-            refine_poses: true,
-            pose_lr: PoseRefineConfig::default().learning_rate,
-            specular_lobe: true,
-        }
-    }
-}
-
-/// A field fitted to a bundle, with what a checkpoint records.
-pub struct Fitted {
-    /// The trained field, on the inference device.
-    pub field: nirf_field::NirfField,
-    /// The checkpoint's description.
-    pub meta: CheckpointMeta,
-    /// The prepared scan.
-    pub data: ScanData,
-    /// The field's layout.
-    pub layout: FieldLayout,
-    /// The last step's loss.
-    pub final_loss: f32,
-    /// Seconds spent training.
-    pub seconds: f64,
-    /// Rays trained on.
-    pub training_rays: usize,
-    /// The poses as found (tracked, then aligned to the outline), before refinement.
-    pub unrefined_poses: Vec<nirf_tof::Pose>,
 }
 
 /// Fits a field to `bundle` with a progress bar.
 pub fn fit(bundle: &Bundle, settings: &FitSettings) -> anyhow::Result<Fitted> {
-    let start = Instant::now();
-    let device = training_device(&settings.device)?;
-    let slab_config = SlabConfig {
-        prompt: settings.prompt.clone(),
-        ..SlabConfig::default()
-    };
-    let data = ScanData::from_bundle(bundle, &slab_config)
-        .with_context(|| format!("preparing {}", bundle.location()))?;
-    let layout = FieldLayout::for_slab(
-        &data.slab,
-        data.frames.len(),
-        data.sensor.modulation_hz,
-        &LayoutConfig {
-            max_cells: settings.max_cells,
-            samples: settings.samples,
-            lobe: if settings.specular_lobe {
-                LayoutConfig::default().lobe
-            } else {
-                None
-            },
-            ..LayoutConfig::default()
-        },
-    );
-    let set = data.training_set();
-    if settings.iters == 0 {
-        bail!("--iters 0: expected at least one step");
-    }
-    let config = TrainConfig {
-        iterations: settings.iters,
-        batch_rays: settings.batch_rays,
-        learning_rate: settings.lr,
-        halve_every: settings.halve_every,
-        seed: settings.seed,
-        // The field first learns what the frames see, then the poses follow its gradients.
-        pose_refinement: settings.refine_poses.then(|| PoseRefineConfig {
-            start: (settings.iters / 4).min(PoseRefineConfig::default().start),
-            learning_rate: settings.pose_lr,
-            ..PoseRefineConfig::default()
-        }),
-        ..TrainConfig::default()
-    };
-    tracing::info!(bundle = %bundle.location(), rays = set.rays.len(), grid = ?layout.field.grid, "training");
-    let mut trainer = Trainer::new(
-        layout.field.clone(),
-        layout.grid,
-        layout.sampling,
-        config,
-        device,
-    );
-    let bar = crate::progress::bar(settings.iters as u64, "train", "steps, loss");
+    let bar = crate::progress::bar(settings.fit.iters as u64, "train", "steps, loss");
     if !settings.progress {
         bar.set_draw_target(indicatif::ProgressDrawTarget::hidden());
     }
-    let mut last = f32::NAN;
-    for _ in 0..settings.iters {
-        last = trainer.step(&set);
-        bar.set_message(format!("{last:.4}"));
+    tracing::info!(bundle = %bundle.location(), iterations = settings.fit.iters, "training");
+    let fitted = nirf_field::fit::fit(bundle, &settings.fit, &mut |_, loss| {
+        bar.set_message(format!("{loss:.4}"));
         bar.inc(1);
-    }
-    bar.finish_and_clear();
-    // The held-out frames' poses are fitted with the field frozen; every frame's rays then
-    // follow its refined pose.
-    let unrefined_poses = data.poses.clone();
-    let data = if settings.refine_poses {
-        data.with_poses(refined_poses(&trainer, &data, settings.seed))
-    } else {
-        data
-    };
-    let seconds = start.elapsed().as_secs_f64();
-    let meta = CheckpointMeta {
-        format: CHECKPOINT_FORMAT.into(),
-        sensor: data.sensor.clone(),
-        layout: layout.clone(),
-        slab: data.slab.clone(),
-        poses: data.poses.clone(),
-        amplitude_ref: data.amplitude_ref,
-        iterations: trainer.iteration(),
-        scan: scan_name(bundle),
-    };
-    Ok(Fitted {
-        field: trainer.inference_field(),
-        meta,
-        data,
-        layout,
-        final_loss: last,
-        seconds,
-        training_rays: set.rays.len(),
-        unrefined_poses,
     })
-}
-
-/// The name a checkpoint records for the scan it was trained on.
-pub fn scan_name(bundle: &Bundle) -> String {
-    bundle
-        .manifest()
-        .scan_id
-        .clone()
-        .unwrap_or_else(|| bundle.location())
+    .with_context(|| format!("fitting a field to {}", bundle.location()));
+    bar.finish_and_clear();
+    let fitted = fitted?;
+    tracing::info!(bundle = %bundle.location(), rays = fitted.training_rays, grid = ?fitted.layout.field.grid, seconds = fitted.seconds, "trained");
+    Ok(fitted)
 }
 
 /// Runs `nirf train`.
@@ -302,19 +153,21 @@ pub fn run_train(args: TrainArgs) -> anyhow::Result<()> {
     } = fit(
         &bundle,
         &FitSettings {
-            device: args.device.clone(),
-            iters: args.iters,
-            batch_rays: args.batch_rays,
-            lr: args.lr,
-            halve_every: args.halve_every,
-            samples: args.samples,
-            max_cells: args.max_cells,
-            seed: args.seed,
+            fit: nirf_field::fit::FitSettings {
+                device: args.device.clone(),
+                iters: args.iters,
+                batch_rays: args.batch_rays,
+                lr: args.lr,
+                halve_every: args.halve_every,
+                samples: args.samples,
+                max_cells: args.max_cells,
+                seed: args.seed,
+                prompt: args.prompt.prompt(bundle.len())?,
+                refine_poses: !args.no_pose_refinement,
+                pose_lr: args.pose_lr,
+                specular_lobe: !args.no_lobe,
+            },
             progress: true,
-            prompt: args.prompt.prompt(bundle.len())?,
-            refine_poses: !args.no_pose_refinement,
-            pose_lr: args.pose_lr,
-            specular_lobe: !args.no_lobe,
         },
     )?;
     let inference = inference_device(&args.device)?;

@@ -29,6 +29,9 @@ pub struct SensorDescription {
     pub full_scale: u32,
     /// Horizontal field of view, degrees.
     pub fov_deg: f64,
+    /// The pinhole intrinsics, when the source knows them.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub intrinsics: Option<nirf_tof::sensor::Intrinsics>,
 }
 
 impl SensorDescription {
@@ -42,6 +45,7 @@ impl SensorDescription {
             full_scale: u32::from(spec.full_scale_counts()),
             fov_deg: (2.0 * (f64::from(spec.width) / (2.0 * spec.intrinsics.fx)).atan())
                 .to_degrees(),
+            intrinsics: Some(spec.intrinsics),
         }
     }
 }

@@ -332,6 +332,10 @@ impl NimbusSource {
     /// The sensor, with the stream's frame size.
     pub fn sensor(&self) -> SensorDescription {
         let mut spec = SensorSpec::nimbus_3d();
+        // A region of interest smaller than the sensor is read as a centred crop: the focal
+        // lengths stay, the principal point moves with the crop's corner.
+        spec.intrinsics.cx -= (f64::from(spec.width) - f64::from(self.width)) / 2.0;
+        spec.intrinsics.cy -= (f64::from(spec.height) - f64::from(self.height)) / 2.0;
         spec.width = self.width;
         spec.height = self.height;
         SensorDescription::of_spec(&spec)

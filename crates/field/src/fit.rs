@@ -1,0 +1,220 @@
+//! A field fitted to a bundle, start to finish: the scan prepared (slab, poses), the field
+//! laid out over its slab, trained with pose refinement, and the held-out frames' poses fitted
+//! with the field frozen. `nirf train`, `nirf detect`, `nirf eval` and the worker's train
+//! stage all fit through [`fit`].
+
+use std::time::Instant;
+
+use nirf_tof::{Bundle, PhaseFrame, Pose};
+
+use crate::checkpoint::{CHECKPOINT_FORMAT, CheckpointMeta};
+use crate::device::training_device;
+use crate::error::{FieldError, Result};
+use crate::pose_init::initial_poses;
+use crate::pose_refine::{PoseRefineConfig, refined_poses};
+use crate::scan::{FieldLayout, LayoutConfig, ScanData};
+use crate::screen_prompt::ScreenPrompt;
+use crate::slab::SlabConfig;
+use crate::training::{TrainConfig, Trainer};
+
+/// How a field is fitted to a bundle.
+#[derive(Debug, Clone)]
+pub struct FitSettings {
+    /// Compute device name (`flex`, `cuda`, `wgpu`).
+    pub device: String,
+    /// Optimiser steps (at least 1).
+    pub iters: usize,
+    /// Rays per step.
+    pub batch_rays: usize,
+    /// Adam learning rate.
+    pub lr: f64,
+    /// Halving period of the learning rate, steps.
+    pub halve_every: usize,
+    /// Samples per ray.
+    pub samples: usize,
+    /// Grid cells at most.
+    pub max_cells: usize,
+    /// Seed of every random choice in training.
+    pub seed: u64,
+    /// The operator's prompt for where the screen is.
+    pub prompt: Option<ScreenPrompt>,
+    /// Whether poses are refined with the field.
+    pub refine_poses: bool,
+    /// Learning rate of the pose corrections (milliradians and millimetres per step).
+    pub pose_lr: f64,
+    /// Whether the field carries the specular lobe shared by the panel.
+    pub specular_lobe: bool,
+}
+
+impl FitSettings {
+    /// `nirf train`'s defaults with `iters` steps.
+    pub fn with_iters(iters: usize) -> Self {
+        Self {
+            device: "flex".into(),
+            iters,
+            batch_rays: 2048,
+            lr: 0.02,
+            halve_every: 5000,
+            samples: 64,
+            max_cells: 250_000,
+            seed: 0,
+            prompt: None,
+            refine_poses: true,
+            pose_lr: PoseRefineConfig::default().learning_rate,
+            specular_lobe: true,
+        }
+    }
+}
+
+/// A field fitted to a bundle, with what a checkpoint records.
+pub struct Fitted {
+    /// The trained field, on the inference device.
+    pub field: crate::NirfField,
+    /// The checkpoint's description.
+    pub meta: CheckpointMeta,
+    /// The prepared scan, its poses refined when refinement ran.
+    pub data: ScanData,
+    /// The field's layout.
+    pub layout: FieldLayout,
+    /// The last step's loss.
+    pub final_loss: f32,
+    /// Seconds spent, preparation and training.
+    pub seconds: f64,
+    /// Rays trained on.
+    pub training_rays: usize,
+    /// The poses as found (tracked, then aligned to the outline), before refinement.
+    pub unrefined_poses: Vec<Pose>,
+}
+
+/// Fits a field to `bundle`. `on_step(step, loss)` is called after every optimiser step
+/// (`step` from 1 to `settings.iters`), for progress bars and job progress.
+pub fn fit(
+    bundle: &Bundle,
+    settings: &FitSettings,
+    on_step: &mut dyn FnMut(usize, f32),
+) -> Result<Fitted> {
+    let start = Instant::now();
+    if settings.iters == 0 {
+        return Err(FieldError::Data(
+            "iterations: 0, expected at least one step".into(),
+        ));
+    }
+    let device = training_device(&settings.device)?;
+    let slab_config = SlabConfig {
+        prompt: settings.prompt.clone(),
+        ..SlabConfig::default()
+    };
+    let data = ScanData::from_bundle(bundle, &slab_config).map_err(|e| match e {
+        FieldError::Data(m) => FieldError::Data(format!("preparing {}: {m}", bundle.location())),
+        other => other,
+    })?;
+    let layout = FieldLayout::for_slab(
+        &data.slab,
+        data.frames.len(),
+        data.sensor.modulation_hz,
+        &LayoutConfig {
+            max_cells: settings.max_cells,
+            samples: settings.samples,
+            lobe: if settings.specular_lobe {
+                LayoutConfig::default().lobe
+            } else {
+                None
+            },
+            ..LayoutConfig::default()
+        },
+    );
+    let set = data.training_set();
+    let config = TrainConfig {
+        iterations: settings.iters,
+        batch_rays: settings.batch_rays,
+        learning_rate: settings.lr,
+        halve_every: settings.halve_every,
+        seed: settings.seed,
+        // The field first learns what the frames see, then the poses follow its gradients.
+        pose_refinement: settings.refine_poses.then(|| PoseRefineConfig {
+            start: (settings.iters / 4).min(PoseRefineConfig::default().start),
+            learning_rate: settings.pose_lr,
+            ..PoseRefineConfig::default()
+        }),
+        ..TrainConfig::default()
+    };
+    let mut trainer = Trainer::new(
+        layout.field.clone(),
+        layout.grid,
+        layout.sampling,
+        config,
+        device,
+    );
+    let mut last = f32::NAN;
+    for step in 1..=settings.iters {
+        last = trainer.step(&set);
+        on_step(step, last);
+    }
+    // The held-out frames' poses are fitted with the field frozen; every frame's rays then
+    // follow its refined pose.
+    let unrefined_poses = data.poses.clone();
+    let data = if settings.refine_poses {
+        data.with_poses(refined_poses(&trainer, &data, settings.seed))
+    } else {
+        data
+    };
+    let meta = CheckpointMeta {
+        format: CHECKPOINT_FORMAT.into(),
+        sensor: data.sensor.clone(),
+        layout: layout.clone(),
+        slab: data.slab.clone(),
+        poses: data.poses.clone(),
+        amplitude_ref: data.amplitude_ref,
+        iterations: trainer.iteration(),
+        scan: scan_name(bundle),
+    };
+    Ok(Fitted {
+        field: trainer.inference_field(),
+        meta,
+        data,
+        layout,
+        final_loss: last,
+        seconds: start.elapsed().as_secs_f64(),
+        training_rays: set.rays.len(),
+        unrefined_poses,
+    })
+}
+
+/// The name a checkpoint records for the scan it was trained on: the bundle's scan id, or
+/// its location when it has none.
+pub fn scan_name(bundle: &Bundle) -> String {
+    bundle
+        .manifest()
+        .scan_id
+        .clone()
+        .unwrap_or_else(|| bundle.location())
+}
+
+/// Every frame and pose of a bundle. A bundle without poses gets them from the screen's
+/// plane and outline in each frame ([`initial_poses`]), as training does; the report of
+/// that placement comes back with them.
+pub fn frames_and_poses(
+    bundle: &Bundle,
+) -> Result<(
+    Vec<PhaseFrame>,
+    Vec<Pose>,
+    Option<crate::pose_init::InitReport>,
+)> {
+    let m = bundle.manifest();
+    let frames = (0..bundle.len())
+        .map(|k| bundle.read_phase_frame(k))
+        .collect::<std::result::Result<Vec<_>, _>>()?;
+    if m.has_poses() {
+        let poses = m.frames.iter().filter_map(|f| f.pose).collect();
+        Ok((frames, poses, None))
+    } else {
+        let (poses, report) = initial_poses(bundle.sensor(), &frames, &SlabConfig::default())
+            .map_err(|e| match e {
+                FieldError::Data(m) => {
+                    FieldError::Data(format!("placing the sensor in {}: {m}", bundle.location()))
+                }
+                other => other,
+            })?;
+        Ok((frames, poses, Some(report)))
+    }
+}
