@@ -112,15 +112,16 @@ impl Layers {
             origin: "defaults".into(),
             message: e.to_string(),
         })?;
-        let mut origin = "defaults".to_string();
+        // Which layer last set each path, so that a value the struct refuses is blamed on
+        // the file key, variable or flag that gave it.
+        let mut origins: Vec<(Vec<String>, String)> = Vec::new();
         if let Some(path) = file {
             let shown = path.display().to_string();
             let text = std::fs::read_to_string(path).map_err(|source| SettingsError::Read {
                 path: shown.clone(),
                 source,
             })?;
-            self.apply_file(&mut value, &text, &shown)?;
-            origin = format!("defaults, the settings file {shown}");
+            self.apply_file(&mut value, &text, &shown, &mut origins)?;
         }
         let mut vars: Vec<(String, String)> = env
             .into_iter()
@@ -128,7 +129,8 @@ impl Layers {
             .collect();
         vars.sort();
         for (name, raw) in vars {
-            self.apply_env(&mut value, &name, &raw)?;
+            let path = self.apply_env(&mut value, &name, &raw)?;
+            origins.extend(path.map(|p| (p, name.clone())));
         }
         for f in flags {
             let path: Vec<String> = f.path.split('.').map(str::to_owned).collect();
@@ -138,10 +140,14 @@ impl Layers {
                     message,
                 }
             })?;
+            origins.push((path, f.flag.clone()));
         }
-        serde_path_to_error::deserialize(value).map_err(|e| SettingsError::Invalid {
-            origin: format!("settings ({origin}, NIRF__ variables and flags)"),
-            message: format!("{}: {}", e.path(), e.inner()),
+        serde_path_to_error::deserialize(value).map_err(|e| {
+            let at = e.path().to_string();
+            SettingsError::Invalid {
+                origin: origin_of(&origins, &at),
+                message: format!("{at}: {}", e.inner()),
+            }
         })
     }
 
@@ -152,7 +158,13 @@ impl Layers {
             .map(|(_, p)| p.as_slice())
     }
 
-    fn apply_file(&self, value: &mut Value, text: &str, shown: &str) -> Result<(), SettingsError> {
+    fn apply_file(
+        &self,
+        value: &mut Value,
+        text: &str,
+        shown: &str,
+        origins: &mut Vec<(Vec<String>, String)>,
+    ) -> Result<(), SettingsError> {
         let table: toml::Table = toml::from_str(text).map_err(|e| SettingsError::Toml {
             path: shown.into(),
             message: e.to_string(),
@@ -175,23 +187,31 @@ impl Layers {
                 })?;
                 let mut full = path.to_vec();
                 full.push(key.clone());
+                let origin = format!("{shown}: [{section}] {key}");
                 set_path(value, &full, json).map_err(|message| SettingsError::Invalid {
-                    origin: format!("{shown}: [{section}] {key}"),
+                    origin: origin.clone(),
                     message,
                 })?;
+                origins.push((full, origin));
             }
         }
         Ok(())
     }
 
-    fn apply_env(&self, value: &mut Value, name: &str, raw: &str) -> Result<(), SettingsError> {
+    /// Applies one `NIRF__` variable; the path it set, or `None` for another component's.
+    fn apply_env(
+        &self,
+        value: &mut Value,
+        name: &str,
+        raw: &str,
+    ) -> Result<Option<Vec<String>>, SettingsError> {
         let rest = &name["NIRF__".len()..];
         let mut parts = rest.split("__").map(str::to_ascii_lowercase);
         let Some(section) = parts.next() else {
-            return Ok(());
+            return Ok(None);
         };
         let Some(path) = self.section_path(&section) else {
-            return Ok(());
+            return Ok(None);
         };
         let keys: Vec<String> = parts.collect();
         if keys.is_empty() || keys.iter().any(String::is_empty) {
@@ -219,8 +239,26 @@ impl Layers {
         set_path(value, &full, typed).map_err(|message| SettingsError::Invalid {
             origin: name.into(),
             message,
-        })
+        })?;
+        Ok(Some(full))
     }
+}
+
+/// The layer that last set the setting at `at` (a path as serde names it, `train.iters` or
+/// `stages[1]`), or the defaults.
+fn origin_of(origins: &[(Vec<String>, String)], at: &str) -> String {
+    let segments: Vec<&str> = at
+        .split('.')
+        .map(|s| s.split('[').next().unwrap_or(s))
+        .collect();
+    origins
+        .iter()
+        .rev()
+        .find(|(path, _)| {
+            path.len() <= segments.len() && path.iter().zip(&segments).all(|(a, b)| a == b)
+        })
+        .map(|(_, origin)| origin.clone())
+        .unwrap_or_else(|| "the defaults".into())
 }
 
 fn get_path<'a>(value: &'a Value, path: &[String]) -> Option<&'a Value> {
@@ -354,7 +392,37 @@ mod tests {
         let err = layers()
             .load::<Service>(Some(&file), env(&[]), &[])
             .expect_err("string for a number");
-        assert!(err.to_string().contains("limit"), "{err}");
+        assert!(
+            err.to_string().contains("bad.toml: [service] limit"),
+            "the file's key is blamed: {err}"
+        );
+        // A value that parses but does not fit is blamed on the layer that gave it last.
+        let err = layers()
+            .load::<Service>(None, env(&[("NIRF__SERVICE__LIMIT", "-3")]), &[])
+            .expect_err("negative");
+        assert!(
+            err.to_string().starts_with("NIRF__SERVICE__LIMIT: limit:"),
+            "{err}"
+        );
+        let err = layers()
+            .load::<Service>(
+                Some(&file),
+                env(&[]),
+                &[FlagValue::new("--limit", "limit", serde_json::json!(-1))],
+            )
+            .expect_err("negative flag over a bad file");
+        assert!(err.to_string().starts_with("--limit: limit:"), "{err}");
+        std::fs::write(&file, "[store]\nmax_connections = -2\n").expect("write");
+        let err = layers()
+            .load::<Service>(Some(&file), env(&[]), &[])
+            .expect_err("negative in a section");
+        assert!(
+            err.to_string().starts_with(&format!(
+                "{}: [store] max_connections: store.max_connections:",
+                file.display()
+            )),
+            "{err}"
+        );
         std::fs::write(&file, "[service\n").expect("write");
         let err = layers()
             .load::<Service>(Some(&file), env(&[]), &[])

@@ -108,13 +108,23 @@ fn a_worker_drains_an_empty_queue_and_names_a_bad_setting() {
     ]);
     assert!(!bad.status.success());
     assert!(
-        text(&bad).contains("stages[1]") && text(&bad).contains("paint"),
+        text(&bad).contains("--stages: stages[1]") && text(&bad).contains("paint"),
         "{}",
         text(&bad)
     );
     let bad = nirf(&["worker", "--database-url", &db, "--iters", "0", "--drain"]);
     assert!(!bad.status.success());
     assert!(text(&bad).contains("worker.train.iters"), "{}", text(&bad));
+}
+
+/// A child process killed when the test ends, even by a failed assertion.
+struct Reaped(std::process::Child);
+
+impl Drop for Reaped {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
 }
 
 /// `nirf serve` as a lab machine runs it: devices upload to it, and its worker analyses what
@@ -142,31 +152,33 @@ async fn nirf_serve_takes_an_upload_and_analyses_it_to_the_end() {
     assert!(provisioned.status.success(), "{}", text(&provisioned));
     let device: serde_json::Value = serde_json::from_slice(&provisioned.stdout).expect("JSON");
 
-    let mut serve = std::process::Command::new(env!("CARGO_BIN_EXE_nirf"))
-        .args([
-            "serve",
-            "--listen",
-            "127.0.0.1:0",
-            "--api-listen",
-            "127.0.0.1:0",
-            "--metrics-listen",
-            "",
-            "--database-url",
-            &db,
-            "--objects-url",
-            objects.to_str().expect("utf-8"),
-            "--iters",
-            "150",
-        ])
-        .env("NIRF__WORKER__TRAIN__BATCH_RAYS", "1024")
-        .env("NIRF__WORKER__TRAIN__MAX_CELLS", "60000")
-        .env("NIRF__WORKER__HEARTBEAT_MS", "500")
-        .env("RUST_LOG", "warn")
-        .stdout(std::process::Stdio::piped())
-        .spawn()
-        .expect("nirf serve starts");
+    let mut serve = Reaped(
+        std::process::Command::new(env!("CARGO_BIN_EXE_nirf"))
+            .args([
+                "serve",
+                "--listen",
+                "127.0.0.1:0",
+                "--api-listen",
+                "127.0.0.1:0",
+                "--metrics-listen",
+                "",
+                "--database-url",
+                &db,
+                "--objects-url",
+                objects.to_str().expect("utf-8"),
+                "--iters",
+                "150",
+            ])
+            .env("NIRF__WORKER__TRAIN__BATCH_RAYS", "1024")
+            .env("NIRF__WORKER__TRAIN__MAX_CELLS", "60000")
+            .env("NIRF__WORKER__HEARTBEAT_MS", "500")
+            .env("RUST_LOG", "warn")
+            .stdout(std::process::Stdio::piped())
+            .spawn()
+            .expect("nirf serve starts"),
+    );
     let mut line = String::new();
-    std::io::BufReader::new(serve.stdout.take().expect("stdout"))
+    std::io::BufReader::new(serve.0.stdout.take().expect("stdout"))
         .read_line(&mut line)
         .expect("the listening line");
     let port: u16 = line
@@ -274,11 +286,11 @@ async fn nirf_serve_takes_an_upload_and_analyses_it_to_the_end() {
         "{result:#}"
     );
     let stopped = std::process::Command::new("kill")
-        .args(["-INT", &serve.id().to_string()])
+        .args(["-INT", &serve.0.id().to_string()])
         .status()
         .expect("kill");
     assert!(stopped.success());
-    let status = serve.wait().expect("serve exits");
+    let status = serve.0.wait().expect("serve exits");
     assert!(
         status.success(),
         "serve stops cleanly on Ctrl-C: {status:?}"
