@@ -66,6 +66,40 @@ impl FitSettings {
     }
 }
 
+impl FitSettings {
+    /// The layout these settings give the field over a slab.
+    pub fn layout_config(&self) -> LayoutConfig {
+        LayoutConfig {
+            max_cells: self.max_cells,
+            samples: self.samples,
+            lobe: if self.specular_lobe {
+                LayoutConfig::default().lobe
+            } else {
+                None
+            },
+            ..LayoutConfig::default()
+        }
+    }
+
+    /// The training loop's settings.
+    pub fn train_config(&self) -> TrainConfig {
+        TrainConfig {
+            iterations: self.iters,
+            batch_rays: self.batch_rays,
+            learning_rate: self.lr,
+            halve_every: self.halve_every,
+            seed: self.seed,
+            // The field first learns what the frames see, then the poses follow its gradients.
+            pose_refinement: self.refine_poses.then(|| PoseRefineConfig {
+                start: (self.iters / 4).min(PoseRefineConfig::default().start),
+                learning_rate: self.pose_lr,
+                ..PoseRefineConfig::default()
+            }),
+            ..TrainConfig::default()
+        }
+    }
+}
+
 /// A field fitted to a bundle, with what a checkpoint records.
 pub struct Fitted {
     /// The trained field, on the inference device.
@@ -112,32 +146,10 @@ pub fn fit(
         &data.slab,
         data.frames.len(),
         data.sensor.modulation_hz,
-        &LayoutConfig {
-            max_cells: settings.max_cells,
-            samples: settings.samples,
-            lobe: if settings.specular_lobe {
-                LayoutConfig::default().lobe
-            } else {
-                None
-            },
-            ..LayoutConfig::default()
-        },
+        &settings.layout_config(),
     );
     let set = data.training_set();
-    let config = TrainConfig {
-        iterations: settings.iters,
-        batch_rays: settings.batch_rays,
-        learning_rate: settings.lr,
-        halve_every: settings.halve_every,
-        seed: settings.seed,
-        // The field first learns what the frames see, then the poses follow its gradients.
-        pose_refinement: settings.refine_poses.then(|| PoseRefineConfig {
-            start: (settings.iters / 4).min(PoseRefineConfig::default().start),
-            learning_rate: settings.pose_lr,
-            ..PoseRefineConfig::default()
-        }),
-        ..TrainConfig::default()
-    };
+    let config = settings.train_config();
     let mut trainer = Trainer::new(
         layout.field.clone(),
         layout.grid,

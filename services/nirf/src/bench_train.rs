@@ -12,11 +12,12 @@ use std::time::Instant;
 use anyhow::{Context, bail};
 use clap::Args;
 use nirf_field::device::{inference_device, training_device};
-use nirf_field::pose_refine::{PoseRefineConfig, refined_poses};
+use nirf_field::fit::FitSettings;
+use nirf_field::pose_refine::refined_poses;
 use nirf_field::quality::evaluate;
-use nirf_field::scan::{FieldLayout, LayoutConfig, ScanData};
+use nirf_field::scan::{FieldLayout, ScanData};
 use nirf_field::slab::SlabConfig;
-use nirf_field::training::{TrainConfig, Trainer};
+use nirf_field::training::Trainer;
 use nirf_tof::Bundle;
 use nirf_tof::truth::Truth;
 
@@ -67,24 +68,23 @@ pub fn run(args: BenchTrainArgs) -> anyhow::Result<()> {
     let prepare = Instant::now();
     let data = ScanData::from_bundle(&bundle, &SlabConfig::default())
         .with_context(|| format!("preparing {}", bundle.location()))?;
+    // The settings `nirf train` fits with, so the benchmark times what it runs.
+    let settings = FitSettings {
+        device: args.device.clone(),
+        batch_rays: args.batch_rays,
+        lr: args.lr,
+        refine_poses: !args.no_pose_refinement,
+        ..FitSettings::with_iters(args.iters)
+    };
     let layout = FieldLayout::for_slab(
         &data.slab,
         data.frames.len(),
         data.sensor.modulation_hz,
-        &LayoutConfig::default(),
+        &settings.layout_config(),
     );
     let set = data.training_set();
     let prepare_s = prepare.elapsed().as_secs_f64();
-    let config = TrainConfig {
-        iterations: args.iters,
-        batch_rays: args.batch_rays,
-        learning_rate: args.lr,
-        pose_refinement: (!args.no_pose_refinement).then(|| PoseRefineConfig {
-            start: (args.iters / 4).min(PoseRefineConfig::default().start),
-            ..PoseRefineConfig::default()
-        }),
-        ..TrainConfig::default()
-    };
+    let config = settings.train_config();
     let mut trainer = Trainer::new(
         layout.field.clone(),
         layout.grid,
