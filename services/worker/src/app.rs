@@ -319,14 +319,4 @@ impl Worker {
             }
         }
     }
-
-    /// The store it works on (for the one-process demo and tests).
-    pub fn store(&self) -> &SqlStore {
-        &self.store
-    }
-
-    /// The object store it works on.
-    pub fn objects(&self) -> &FrameObjects {
-        &self.objects
-    }
 }
