@@ -26,6 +26,16 @@ impl Default for ApiConfig {
 }
 
 impl ApiConfig {
+    /// Loads the settings in layers: the defaults, then `file` (a TOML file; `[api]` and `[store]` are read, other sections are left to their components), then
+    /// the `NIRF__` variables among `env`, then `flags`. Not yet validated.
+    pub fn load(
+        file: Option<&std::path::Path>,
+        env: impl IntoIterator<Item = (String, String)>,
+        flags: &[nirf_settings::FlagValue],
+    ) -> Result<Self, nirf_settings::SettingsError> {
+        nirf_settings::Layers::new(&[("api", ""), ("store", "store")]).load(file, env, flags)
+    }
+
     /// Checks the settings.
     pub fn validate(&self) -> anyhow::Result<()> {
         anyhow::ensure!(

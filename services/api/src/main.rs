@@ -3,7 +3,7 @@
 use anyhow::Context;
 use clap::Parser;
 use nirf_api::ApiConfig;
-use nirf_settings::{FlagValue, Layers};
+use nirf_settings::FlagValue;
 use nirf_telemetry::{LogFormat, init_logs};
 
 /// Serve the query API over HTTP/JSON. Settings come from the defaults, then `--config` (a
@@ -41,13 +41,9 @@ async fn main() -> anyhow::Result<()> {
             v.clone(),
         ));
     }
-    let config: ApiConfig = Layers::new(&[("api", ""), ("store", "store")])
-        .load(args.config.as_deref(), std::env::vars(), &flags)
+    let config = ApiConfig::load(args.config.as_deref(), std::env::vars(), &flags)
         .context("loading the api settings")?;
     let app = nirf_api::build(config).await?;
     tracing::info!(port = app.port(), "serving");
-    app.run_until(async {
-        let _ = tokio::signal::ctrl_c().await;
-    })
-    .await
+    app.run_until(nirf_telemetry::shutdown_signal()).await
 }

@@ -64,6 +64,17 @@ impl Default for IngestConfig {
 }
 
 impl IngestConfig {
+    /// Loads the settings in layers: the defaults, then `file` (a TOML file; `[ingest]`, `[store]` and `[objects]` are read, other sections are left to their components), then
+    /// the `NIRF__` variables among `env`, then `flags`. Not yet validated.
+    pub fn load(
+        file: Option<&std::path::Path>,
+        env: impl IntoIterator<Item = (String, String)>,
+        flags: &[nirf_settings::FlagValue],
+    ) -> Result<Self, nirf_settings::SettingsError> {
+        nirf_settings::Layers::new(&[("ingest", ""), ("store", "store"), ("objects", "objects")])
+            .load(file, env, flags)
+    }
+
     /// Checks the settings.
     pub fn validate(&self) -> anyhow::Result<()> {
         anyhow::ensure!(

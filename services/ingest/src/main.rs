@@ -3,7 +3,7 @@
 use anyhow::Context;
 use clap::Parser;
 use nirf_ingest::IngestConfig;
-use nirf_settings::{FlagValue, Layers};
+use nirf_settings::FlagValue;
 use nirf_telemetry::{LogFormat, init_logs};
 
 /// Serve `nirf.v1.Ingest` on gRPC. Settings come from the defaults, then `--config` (a TOML
@@ -67,15 +67,11 @@ fn flags(args: &Args) -> Vec<FlagValue> {
 async fn main() -> anyhow::Result<()> {
     let args = Args::parse();
     init_logs(LogFormat::json_if(args.log_json));
-    let config: IngestConfig =
-        Layers::new(&[("ingest", ""), ("store", "store"), ("objects", "objects")])
-            .load(args.config.as_deref(), std::env::vars(), &flags(&args))
-            .context("loading the ingest settings")?;
+    let config = IngestConfig::load(args.config.as_deref(), std::env::vars(), &flags(&args))
+        .context("loading the ingest settings")?;
     let app = nirf_ingest::build(config).await?;
     tracing::info!(port = app.port(), "serving");
-    app.run_until(async {
-        let _ = tokio::signal::ctrl_c().await;
-    })
-    .await
-    .context("ingest stopped")
+    app.run_until(nirf_telemetry::shutdown_signal())
+        .await
+        .context("ingest stopped")
 }

@@ -159,7 +159,7 @@ async fn serve(config: ServeConfig, workers: usize) -> anyhow::Result<()> {
     );
     tracing::info!(port, api_port, workers, "serving");
     tokio::select! {
-        _ = tokio::signal::ctrl_c() => tracing::info!("stopping"),
+        () = nirf_telemetry::shutdown_signal() => tracing::info!("stopping"),
         Some(ended) = tasks.join_next() => {
             // A part stopped on its own: stop the rest and report why.
             let _ = stop.send(true);

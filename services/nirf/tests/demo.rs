@@ -130,7 +130,7 @@ impl Drop for Reaped {
 /// `nirf serve` as a lab machine runs it: devices upload to it, and its worker analyses what
 /// they send; Ctrl-C stops it cleanly.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn nirf_serve_takes_an_upload_and_analyses_it_to_the_end() {
+async fn nirf_serve_takes_an_upload_analyses_it_to_the_end_and_stops_cleanly_on_sigterm() {
     use nirf_store::{Principal, ScanRepository, SqlStore, StoreConfig, TenancyRepository};
     use std::io::BufRead;
 
@@ -285,14 +285,15 @@ async fn nirf_serve_takes_an_upload_and_analyses_it_to_the_end() {
         1,
         "{result:#}"
     );
+    // SIGTERM, as Kubernetes and Docker stop a container: a clean exit, not a kill.
     let stopped = std::process::Command::new("kill")
-        .args(["-INT", &serve.0.id().to_string()])
+        .args(["-TERM", &serve.0.id().to_string()])
         .status()
         .expect("kill");
     assert!(stopped.success());
     let status = serve.0.wait().expect("serve exits");
     assert!(
         status.success(),
-        "serve stops cleanly on Ctrl-C: {status:?}"
+        "serve stops cleanly on SIGTERM: {status:?}"
     );
 }

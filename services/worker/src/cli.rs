@@ -2,7 +2,7 @@
 
 use anyhow::Context;
 use clap::Args;
-use nirf_settings::{FlagValue, Layers};
+use nirf_settings::FlagValue;
 
 use crate::config::WorkerConfig;
 
@@ -66,10 +66,8 @@ fn flags(args: &WorkerArgs) -> Vec<FlagValue> {
 /// Loads the settings and runs the worker until Ctrl-C, or, with `--drain`, until no job is
 /// ready (printing one JSON report per job).
 pub async fn run(args: WorkerArgs) -> anyhow::Result<()> {
-    let config: WorkerConfig =
-        Layers::new(&[("worker", ""), ("store", "store"), ("objects", "objects")])
-            .load(args.config.as_deref(), std::env::vars(), &flags(&args))
-            .context("loading the worker settings")?;
+    let config = WorkerConfig::load(args.config.as_deref(), std::env::vars(), &flags(&args))
+        .context("loading the worker settings")?;
     let worker = crate::build(config).await?;
     if args.drain {
         let mut ran = 0;
@@ -81,9 +79,7 @@ pub async fn run(args: WorkerArgs) -> anyhow::Result<()> {
         return Ok(());
     }
     worker
-        .run_until(async {
-            let _ = tokio::signal::ctrl_c().await;
-        })
+        .run_until(nirf_telemetry::shutdown_signal())
         .await
         .context("worker stopped")
 }
