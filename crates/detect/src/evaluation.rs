@@ -7,9 +7,12 @@ use nirf_tof::scene::{
 };
 use serde::{Deserialize, Serialize};
 
-use crate::detector::Stages;
+use crate::detector::{CellVerdict, Stages};
 use crate::error::{DetectError, Result};
-use crate::score::{Rate, ScanScore};
+use crate::grid::Cell;
+use crate::score::{Rate, ScanScore, nearest_camera_m};
+use crate::screen::Screen;
+use nirf_tof::truth::Truth;
 
 /// A group of rows (one of the paper's figures).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
@@ -233,6 +236,66 @@ pub struct ScanOutcome {
     /// Why detection failed, if it did (the scan then counts as raising nothing).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub error: Option<String>,
+}
+
+/// What the fine stage made of one suspicious cell, kept with a scan's record so that the
+/// pattern test's thresholds can be weighed against cells with and without a camera.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct FineCellRecord {
+    /// The cell.
+    pub cell: Cell,
+    /// Its point on the screen, screen coordinates.
+    pub uv: [f64; 2],
+    /// Its point in the world, metres.
+    pub position_m: [f64; 3],
+    /// Time slots the coarse stage gave it.
+    pub slots: u32,
+    /// Slots whose rays showed the pattern.
+    pub agreeing: u32,
+    /// Whether the fine stage confirmed it.
+    pub camera: bool,
+    /// The rays' contrast (return over the plain panel beside it): 25th, 50th and 75th
+    /// percentiles over every ray of every slot.
+    pub contrast_quartiles: [f64; 3],
+    /// On-screen distance to the nearest true camera, millimetres; filled in by scoring,
+    /// after detection (`None` for a scan without cameras).
+    pub nearest_camera_mm: Option<f64>,
+}
+
+impl FineCellRecord {
+    /// The record of `verdict` on `screen`, not yet labelled.
+    pub fn new(verdict: &CellVerdict, screen: &Screen) -> Self {
+        let mut contrast: Vec<f64> = verdict
+            .rays
+            .iter()
+            .map(|r| r.contrast)
+            .filter(|c| !c.is_nan())
+            .collect();
+        contrast.sort_by(f64::total_cmp);
+        let quantile = |q: f64| -> f64 {
+            if contrast.is_empty() {
+                f64::NAN
+            } else {
+                contrast[((contrast.len() - 1) as f64 * q).round() as usize]
+            }
+        };
+        let p = screen.world_of_uv(verdict.cell.uv, 0.0);
+        Self {
+            cell: verdict.cell.cell,
+            uv: verdict.cell.uv,
+            position_m: [p.x, p.y, p.z],
+            slots: verdict.cell.slots.len() as u32,
+            agreeing: verdict.agreeing_slots.len() as u32,
+            camera: verdict.camera,
+            contrast_quartiles: [quantile(0.25), quantile(0.5), quantile(0.75)],
+            nearest_camera_mm: None,
+        }
+    }
+
+    /// Fills in the distance to the nearest true camera.
+    pub fn label(&mut self, truth: &Truth) {
+        self.nearest_camera_mm = nearest_camera_m(self.uv, truth).map(|d| d * 1e3);
+    }
 }
 
 /// One row and method of the table.

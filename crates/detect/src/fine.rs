@@ -39,6 +39,13 @@ pub struct PatternConfig {
     /// Between the peaks the return falls below this share of the surface peak.
     pub valley_share: f64,
     /// The ray's return is at least this many times the median of its neighbours'.
+    ///
+    /// Set from the suite's records of every suspicious cell (`nirf eval`, the `fine` list
+    /// of each scan's JSON): over the quick panels and camera-free rows (seeds 1000 to 1002),
+    /// cells without a camera had a median ray contrast of 0.59 to 1.15 (75th percentile at
+    /// most 1.19), cells on a camera 1.21 to 1.98 on AXON20, AXON30, AXON40 and MIX4 (Fold4:
+    /// 0.98 to 1.35). The former 1.5 let through 4 of those 15 cameras; 1.25 sits above every
+    /// camera-free cell's median and third quartile.
     pub min_contrast: f64,
     /// Whether a camera ray must also show the deep peak and second drop.
     pub require_deep_peak: bool,
@@ -54,7 +61,7 @@ impl Default for PatternConfig {
             min_transmittance_past_surface: 0.05,
             deep_over_surface: 1.2,
             valley_share: 0.8,
-            min_contrast: 1.5,
+            min_contrast: 1.25,
             require_deep_peak: false,
         }
     }

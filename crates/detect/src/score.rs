@@ -2,18 +2,26 @@
 //! within `max(8 mm, 2% of the screen diagonal)`, each true camera matching at most one
 //! detection, nearest pairs first; rates come with their counts and 95% Wilson intervals.
 //!
-//! Distances are measured on the screen: the offset between a detection and a camera is
-//! taken in the true screen's plane, its component along the screen's normal ignored (up to
-//! [`MAX_NORMAL_OFFSET_M`]). A ToF sensor's absolute range carries an amplitude-related bias
-//! of up to a few centimetres (`tof-physics.md`), so a detection right on the camera can sit
-//! 5 to 10 mm in front of or behind it in depth; `evaluation.md` allows the on-screen
-//! distance where world positions are not comparable, and along the normal they are not.
+//! Distances are measured on the screen, as `evaluation.md` allows where world positions are
+//! not comparable, and here they are not:
+//! - A detection that says where it lies on the screen it found (`screen_uv`) is placed at
+//!   that spot of the true screen (its width and height), and measured against the camera's
+//!   own `screen_uv`. The detector's world frame is the tracker's: a common bias of the
+//!   tracked poses moves the screen and every camera found on it together, which says
+//!   nothing of where on the screen the camera is. Measured on seed 1001 of the suite: the
+//!   screen found and the camera on it both 11 mm off in the world, the camera 1.2 mm off on
+//!   the screen. Where on the screen is what an operator acts on.
+//! - A detection without `screen_uv` is measured in the world: the offset is taken in the
+//!   true screen's plane, its component along the normal ignored (up to
+//!   [`MAX_NORMAL_OFFSET_M`]). A ToF sensor's absolute range carries an amplitude-related
+//!   bias of up to a few centimetres (`tof-physics.md`), so a detection right on the camera
+//!   can sit 5 to 10 mm in front of or behind it in depth.
 //!
 //! Nothing here runs before detection has finished: it takes finished detections and the
 //! truth, never the other way round.
 
 use nalgebra::Vector3;
-use nirf_tof::truth::{Detections, Truth};
+use nirf_tof::truth::{DetectedCamera, Detections, Truth, TruthCamera};
 use serde::{Deserialize, Serialize};
 
 /// A detection farther than this from a camera along the screen's normal never matches it
@@ -44,6 +52,17 @@ pub fn match_radius_m(diagonal_m: f64) -> f64 {
     (0.02 * diagonal_m).max(0.008)
 }
 
+/// The on-screen distance from the spot `uv` of the screen to the nearest true camera,
+/// metres; `None` for a scan without cameras. For labelling what a stage looked at, after
+/// detection has finished.
+pub fn nearest_camera_m(uv: [f64; 2], truth: &Truth) -> Option<f64> {
+    truth
+        .cameras
+        .iter()
+        .map(|c| uv_distance(uv, c.screen_uv, truth))
+        .min_by(f64::total_cmp)
+}
+
 /// How one scan's detections compare with its truth.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
 pub struct ScanScore {
@@ -57,18 +76,32 @@ pub struct ScanScore {
     pub false_positives: u32,
 }
 
+/// The on-screen distance between the spots `a` and `b` of the true screen, in screen
+/// coordinates, metres.
+pub fn uv_distance(a: [f64; 2], b: [f64; 2], truth: &Truth) -> f64 {
+    ((a[0] - b[0]) * truth.screen.width_m).hypot((a[1] - b[1]) * truth.screen.height_m)
+}
+
+/// How far detection `d` lies from true camera `c` on the screen (see the module docs), or
+/// `None` when a detection placed in the world is too far off the screen's plane.
+pub fn detection_distance(d: &DetectedCamera, c: &TruthCamera, truth: &Truth) -> Option<f64> {
+    match d.screen_uv {
+        Some(uv) => Some(uv_distance(uv, c.screen_uv, truth)),
+        None => on_screen_distance(
+            &Vector3::from(d.position_m),
+            &Vector3::from(c.position_m),
+            &screen_normal(truth),
+        ),
+    }
+}
+
 /// Scores one scan: greedy nearest-first matching by on-screen distance.
 pub fn score_scan(detections: &Detections, truth: &Truth) -> ScanScore {
     let radius = match_radius_m(truth.screen_diagonal_m());
-    let normal = screen_normal(truth);
     let mut pairs: Vec<(f64, usize, usize)> = Vec::new();
     for (i, c) in truth.cameras.iter().enumerate() {
         for (j, d) in detections.cameras.iter().enumerate() {
-            let dist = on_screen_distance(
-                &Vector3::from(d.position_m),
-                &Vector3::from(c.position_m),
-                &normal,
-            );
+            let dist = detection_distance(d, c, truth);
             if let Some(dist) = dist.filter(|&x| x <= radius) {
                 pairs.push((dist, i, j));
             }
@@ -229,6 +262,38 @@ mod tests {
         let n = Vector3::new(0.0, 0.0, 1.0);
         let d = on_screen_distance(&Vector3::new(0.003, 0.004, 0.02), &Vector3::zeros(), &n);
         assert!((d.expect("within the bound") - 0.005).abs() < 1e-12);
+    }
+
+    #[test]
+    fn a_detection_that_says_where_it_is_on_the_screen_is_measured_there() {
+        // The true camera sits at uv (0.5, 0.5) of a 150 x 70 mm screen, at the origin.
+        let t = truth(&[[0.0, 0.0, 0.0]]);
+        let at = |uv: [f64; 2], p: [f64; 3]| {
+            let mut d = found(&[p]);
+            d.cameras[0].screen_uv = Some(uv);
+            d
+        };
+        // The tracker's frame 11 mm off: in the world the detection misses, on the screen it
+        // is 0.01 * 150 = 1.5 mm from the camera.
+        let shifted = at([0.51, 0.5], [0.008, 0.0075, 0.0]);
+        assert_eq!(score_scan(&shifted, &t).matched, 1);
+        assert_eq!(score_scan(&found(&[[0.008, 0.0075, 0.0]]), &t).matched, 0);
+        // Right on the camera in the world but pointing 0.12 * 70 = 8.4 mm away on the screen:
+        // no match (the radius is 8 mm on a phone).
+        let elsewhere = at([0.5, 0.62], [0.0, 0.0, 0.0]);
+        assert_eq!(
+            score_scan(&elsewhere, &t),
+            ScanScore {
+                cameras: 1,
+                matched: 0,
+                detections: 1,
+                false_positives: 1,
+            }
+        );
+        let d = detection_distance(&elsewhere.cameras[0], &t.cameras[0], &t).expect("on screen");
+        assert!((d - 0.0084).abs() < 1e-12, "{d}");
+        assert!((nearest_camera_m([0.5, 0.62], &t).expect("a camera") - 0.0084).abs() < 1e-12);
+        assert_eq!(nearest_camera_m([0.5, 0.5], &truth(&[])), None);
     }
 
     #[test]

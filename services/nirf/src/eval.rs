@@ -8,7 +8,7 @@ use anyhow::{Context, bail};
 use clap::{Args, ValueEnum};
 use nirf_detect::chart::group_chart;
 use nirf_detect::evaluation::{
-    Condition, Group, Method, ScanOutcome, conditions, summarise, table_markdown,
+    Condition, FineCellRecord, Group, Method, ScanOutcome, conditions, summarise, table_markdown,
 };
 use nirf_detect::score::score_scan;
 use nirf_detect::{DetectConfig, Stages, TrainedField, detect};
@@ -77,6 +77,9 @@ pub struct EvalArgs {
 struct ScanRecord<'a> {
     outcome: &'a ScanOutcome,
     detections: &'a Detections,
+    /// The fine stage's verdict on each suspicious cell, labelled with its distance to the
+    /// nearest true camera (empty without the fine stage).
+    fine: &'a [FineCellRecord],
 }
 
 fn slug(text: &str) -> String {
@@ -91,14 +94,15 @@ fn slug(text: &str) -> String {
         .collect()
 }
 
-/// Detects with `method` on the bundle at `dir`; the truth is not read here.
+/// Detects with `method` on the bundle at `dir`, with the fine stage's verdicts (unlabelled);
+/// the truth is not read here.
 fn run_method(
     method: Method,
     condition: &Condition,
     bundle: &Bundle,
     settings: &FitSettings,
     device_name: &str,
-) -> anyhow::Result<Detections> {
+) -> anyhow::Result<(Detections, Vec<FineCellRecord>)> {
     let spec = bundle.sensor().clone();
     let (frames, poses) = read_scan(bundle)?;
     let config = DetectConfig {
@@ -106,7 +110,10 @@ fn run_method(
         ..DetectConfig::default()
     };
     match method {
-        Method::CombinedFilter => Ok(baseline_detections(&spec, &frames, &poses, &config)?.0),
+        Method::CombinedFilter => Ok((
+            baseline_detections(&spec, &frames, &poses, &config)?.0,
+            Vec::new(),
+        )),
         Method::Nirf => {
             let device = inference_device(device_name)?;
             let fitted = if condition.stages.s2 {
@@ -119,7 +126,13 @@ fn run_method(
                 meta: &f.meta,
                 device: &device,
             });
-            Ok(detect(&spec, &frames, &poses, trained.as_ref(), &config)?.detections)
+            let run = detect(&spec, &frames, &poses, trained.as_ref(), &config)?;
+            let fine = run
+                .verdicts
+                .iter()
+                .map(|v| FineCellRecord::new(v, &run.screen))
+                .collect();
+            Ok((run.detections, fine))
         }
     }
 }
@@ -201,23 +214,26 @@ pub fn run(args: EvalArgs) -> anyhow::Result<()> {
                 let t0 = Instant::now();
                 // A scan the detector cannot handle (no screen found, say) raises nothing; the
                 // suite records why and goes on.
-                let (detections, error) = match run_method(
+                let (detections, mut fine, error) = match run_method(
                     method,
                     row,
                     &bundle,
                     &settings,
                     &args.device,
                 ) {
-                    Ok(d) => (d, None),
+                    Ok((d, fine)) => (d, fine, None),
                     Err(e) => {
                         tracing::warn!(scan = %name, method = method.name(), error = format!("{e:#}"), "detection failed");
-                        (no_detections(), Some(format!("{e:#}")))
+                        (no_detections(), Vec::new(), Some(format!("{e:#}")))
                     }
                 };
                 let seconds = t0.elapsed().as_secs_f64();
                 // Scoring reads the truth only now, after detection has finished.
                 let truth = Truth::read(&truth_path)
                     .with_context(|| format!("reading {}", truth_path.display()))?;
+                for cell in &mut fine {
+                    cell.label(&truth);
+                }
                 let outcome = ScanOutcome {
                     group: row.group,
                     condition: row.name.clone(),
@@ -233,6 +249,7 @@ pub fn run(args: EvalArgs) -> anyhow::Result<()> {
                     &ScanRecord {
                         outcome: &outcome,
                         detections: &detections,
+                        fine: &fine,
                     },
                 )?;
                 outcomes.push(outcome);
