@@ -3,7 +3,10 @@
 //! TOML, its variables, placeholders for the secret's keys) load and validate; its ports and
 //! probes are the ones those settings listen on; every manifest is in the kustomization; and
 //! each KEDA scaler's query is the queue's own, counting on a real Postgres exactly the jobs
-//! the queue reports as ready or running for the stages its worker pool claims.
+//! the queue reports as ready or running for the stages its worker pool claims. The core
+//! objects also pass Kubernetes' own schemas, strictly (no unknown field), with
+//! kubernetes-validate (`scripts/test` installs it); KEDA's objects are checked field by
+//! field here instead, since its schemas are not bundled.
 
 use std::collections::{BTreeMap, BTreeSet};
 use std::path::{Path, PathBuf};
@@ -274,6 +277,45 @@ fn every_manifest_is_in_the_kustomization_and_every_listed_file_exists() {
             "no {kind} in deploy/base"
         );
     }
+}
+
+#[test]
+fn the_core_objects_pass_the_kubernetes_schemas_strictly() {
+    let objects = manifests();
+    let mut files: BTreeSet<String> = BTreeSet::new();
+    for (file, o) in &objects {
+        let api = str_of(&o["apiVersion"], "apiVersion");
+        if !api.contains("keda.sh") {
+            files.insert(file.clone());
+        }
+    }
+    assert!(files.len() >= 5, "{files:?}");
+    let python = nirf_tests::python();
+    let out = std::process::Command::new(&python)
+        .args(["-m", "kubernetes_validate", "--strict", "-k", "1.30.0"])
+        .args(&files)
+        .current_dir(base())
+        .output()
+        .unwrap_or_else(|e| panic!("{python}: {e}"));
+    let text = format!(
+        "{}{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(
+        out.status.success(),
+        "kubernetes-validate (scripts/test installs it) refused the manifests:\n{text}"
+    );
+    // One line per object, each passed.
+    let core = objects
+        .iter()
+        .filter(|(_, o)| !str_of(&o["apiVersion"], "apiVersion").contains("keda.sh"))
+        .count();
+    assert_eq!(
+        text.matches(" passed for resource ").count(),
+        core,
+        "{text}"
+    );
 }
 
 #[test]
