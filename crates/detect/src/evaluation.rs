@@ -11,7 +11,6 @@ use crate::detector::{CellVerdict, Stages};
 use crate::error::{DetectError, Result};
 use crate::grid::Cell;
 use crate::score::{Rate, ScanScore, nearest_camera_m};
-use crate::screen::Screen;
 use nirf_tof::truth::Truth;
 
 /// A group of rows (one of the paper's figures).
@@ -246,8 +245,6 @@ pub struct FineCellRecord {
     pub cell: Cell,
     /// Its point on the screen, screen coordinates.
     pub uv: [f64; 2],
-    /// Its point in the world, metres.
-    pub position_m: [f64; 3],
     /// Time slots the coarse stage gave it.
     pub slots: u32,
     /// Slots whose rays showed the pattern.
@@ -263,8 +260,8 @@ pub struct FineCellRecord {
 }
 
 impl FineCellRecord {
-    /// The record of `verdict` on `screen`, not yet labelled.
-    pub fn new(verdict: &CellVerdict, screen: &Screen) -> Self {
+    /// The record of `verdict`, not yet labelled.
+    pub fn new(verdict: &CellVerdict) -> Self {
         let mut contrast: Vec<f64> = verdict
             .rays
             .iter()
@@ -279,11 +276,9 @@ impl FineCellRecord {
                 contrast[((contrast.len() - 1) as f64 * q).round() as usize]
             }
         };
-        let p = screen.world_of_uv(verdict.cell.uv, 0.0);
         Self {
             cell: verdict.cell.cell,
             uv: verdict.cell.uv,
-            position_m: [p.x, p.y, p.z],
             slots: verdict.cell.slots.len() as u32,
             agreeing: verdict.agreeing_slots.len() as u32,
             camera: verdict.camera,

@@ -64,8 +64,9 @@ impl Default for IngestConfig {
 }
 
 impl IngestConfig {
-    /// Loads the settings in layers: the defaults, then `file` (a TOML file; `[ingest]`, `[store]` and `[objects]` are read, other sections are left to their components), then
-    /// the `NIRF__` variables among `env`, then `flags`. Not yet validated.
+    /// Loads the settings in layers: the defaults, then `file` (TOML; `[ingest]`, `[store]`
+    /// and `[objects]` are read, other components' sections are left alone), then the
+    /// `NIRF__` variables among `env`, then `flags`. Not yet validated.
     pub fn load(
         file: Option<&std::path::Path>,
         env: impl IntoIterator<Item = (String, String)>,

@@ -127,11 +127,7 @@ fn run_method(
                 device: &device,
             });
             let run = detect(&spec, &frames, &poses, trained.as_ref(), &config)?;
-            let fine = run
-                .verdicts
-                .iter()
-                .map(|v| FineCellRecord::new(v, &run.screen))
-                .collect();
+            let fine = run.verdicts.iter().map(FineCellRecord::new).collect();
             Ok((run.detections, fine))
         }
     }

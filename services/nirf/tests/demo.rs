@@ -128,7 +128,7 @@ impl Drop for Reaped {
 }
 
 /// `nirf serve` as a lab machine runs it: devices upload to it, and its worker analyses what
-/// they send; Ctrl-C stops it cleanly.
+/// they send; SIGTERM (as Kubernetes and Docker send it) stops it cleanly.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn nirf_serve_takes_an_upload_analyses_it_to_the_end_and_stops_cleanly_on_sigterm() {
     use nirf_store::{Principal, ScanRepository, SqlStore, StoreConfig, TenancyRepository};
