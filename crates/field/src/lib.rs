@@ -11,6 +11,7 @@
 //! - [`screen_prompt`]: an operator's point or corners marking the screen, placed in the world;
 //! - [`model`]: the field (voxel features, reflectance MLPs, per-frame time codes);
 //! - [`outline_align`]: poses turned so that the screen's projection meets its outline;
+//! - [`outline_depth`]: the screen plane's distance from its outline seen from many sides;
 //! - [`pose_init`]: poses from the screen's plane and outline, for bundles without any;
 //! - [`pose_refine`]: per-frame se(3) pose corrections trained with the field;
 //! - [`render`]: rays through the field composited into phase outputs;
@@ -31,6 +32,7 @@ pub mod error;
 pub mod fit;
 pub mod model;
 pub mod outline_align;
+pub mod outline_depth;
 pub mod pose_init;
 pub mod pose_refine;
 pub mod quality;

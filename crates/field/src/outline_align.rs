@@ -215,7 +215,7 @@ pub fn aligned_poses(
     let seeds =
         ScreenHint::resolve(config.prompt.as_ref(), spec, frames, poses)?.seeds(spec, poses);
     for _ in 0..rounds {
-        let slab = ScreenSlab::estimate(spec, frames, &current, config)?;
+        let slab = ScreenSlab::estimate_with_outline_poses(spec, frames, &current, poses, config)?;
         let m = config.margin_m;
         let rect = [
             slab.min[0] + m,
@@ -225,6 +225,6 @@ pub fn aligned_poses(
         ];
         (current, report) = align_to_outline(spec, frames, poses, &slab, rect, &seeds, config);
     }
-    let slab = ScreenSlab::estimate(spec, frames, &current, config)?;
+    let slab = ScreenSlab::estimate_with_outline_poses(spec, frames, &current, poses, config)?;
     Ok((current, slab, report))
 }

@@ -20,6 +20,7 @@ use nirf_tof::{PhaseFrame, Pose, SensorSpec};
 use serde::{Deserialize, Serialize};
 
 use crate::error::{FieldError, Result};
+use crate::outline_depth::{PlaneAxes, outline_offset};
 use crate::screen_prompt::{MaskSeed, ScreenHint, ScreenPrompt, inside_convex};
 
 /// A box around the screen, in the slab's local frame.
@@ -138,6 +139,31 @@ pub fn pixel_ray(spec: &SensorSpec, pose: &Pose, u: f64, v: f64) -> (Vector3<f64
 ///   for the outline, so a wall as dark as the panel does not matter.
 /// - [`MaskSeed::Outside`]: an empty mask.
 pub fn screen_mask(frame: &PhaseFrame, seed: MaskSeed, config: &SlabConfig) -> Vec<bool> {
+    try_screen_mask(frame, seed, config)
+        .unwrap_or_else(|_| vec![false; frame.width as usize * frame.height as usize])
+}
+
+/// Why a frame gave no screen mask (see [`screen_mask`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum MaskRefusal {
+    /// The image's border is not at least twice as bright as the seed window: nothing
+    /// brighter around the screen to outline it against.
+    NoContrast,
+    /// The dark region reaches the image's edge: the screen does not fit in the view, or
+    /// the background is as dark as the panel.
+    ReachesEdge,
+    /// The seed pixel is not dark, or nothing is left after erosion.
+    Empty,
+    /// The prompt does not reach this frame.
+    Outside,
+}
+
+/// [`screen_mask`], saying why a frame gives no mask.
+pub fn try_screen_mask(
+    frame: &PhaseFrame,
+    seed: MaskSeed,
+    config: &SlabConfig,
+) -> std::result::Result<Vec<bool>, MaskRefusal> {
     let (w, h) = (frame.width as usize, frame.height as usize);
     let n = w * h;
     let median = |mut v: Vec<f32>| -> f32 {
@@ -153,8 +179,8 @@ pub fn screen_mask(frame: &PhaseFrame, seed: MaskSeed, config: &SlabConfig) -> V
             (u.round().max(0.0) as usize).min(w.saturating_sub(1)),
             (v.round().max(0.0) as usize).min(h.saturating_sub(1)),
         ),
-        MaskSeed::Polygon(quad) => return polygon_mask(frame, &quad),
-        MaskSeed::Outside => return vec![false; n],
+        MaskSeed::Polygon(quad) => return Ok(polygon_mask(frame, &quad)),
+        MaskSeed::Outside => return Err(MaskRefusal::Outside),
     };
     let r = config.centre_window_px as usize;
     let mut centre = Vec::new();
@@ -175,7 +201,7 @@ pub fn screen_mask(frame: &PhaseFrame, seed: MaskSeed, config: &SlabConfig) -> V
     let (a_screen, a_wall) = (median(centre), median(border));
     let mut mask = vec![false; n];
     if a_wall < 2.0 * a_screen.max(1.0) {
-        return mask;
+        return Err(MaskRefusal::NoContrast);
     }
     // The plain panel only: the specular pattern's pixels read farther (the amplitude-related
     // depth error) in a pattern that moves with the sensor.
@@ -193,7 +219,7 @@ pub fn screen_mask(frame: &PhaseFrame, seed: MaskSeed, config: &SlabConfig) -> V
         let (u, v) = (i % w, i / w);
         if u == 0 || v == 0 || u + 1 == w || v + 1 == h {
             // The dark region reaches the image's edge: no outline to trust in this frame.
-            return vec![false; n];
+            return Err(MaskRefusal::ReachesEdge);
         }
         for j in neighbours4(i, w, h) {
             if !mask[j] && dark(j) {
@@ -203,7 +229,11 @@ pub fn screen_mask(frame: &PhaseFrame, seed: MaskSeed, config: &SlabConfig) -> V
         }
     }
     erode_mask(&mut mask, w, h, config.erode_px);
-    mask
+    if mask.iter().any(|&m| m) {
+        Ok(mask)
+    } else {
+        Err(MaskRefusal::Empty)
+    }
 }
 
 /// Inside a corner prompt, pixels brighter than this many times the median are left out:
@@ -242,22 +272,27 @@ fn polygon_mask(frame: &PhaseFrame, quad: &[[f64; 2]; 4]) -> Vec<bool> {
 fn erode_mask(mask: &mut [bool], w: usize, h: usize, by: u32) {
     for _ in 0..by {
         let prev = mask.to_vec();
-        for i in 0..w * h {
-            let (u, v) = (i % w, i / w);
-            if prev[i]
-                && (u == 0
-                    || v == 0
-                    || u + 1 == w
-                    || v + 1 == h
-                    || !prev[i - 1]
-                    || !prev[i + 1]
-                    || !prev[i - w]
-                    || !prev[i + w])
-            {
-                mask[i] = false;
+        for (i, m) in mask.iter_mut().enumerate() {
+            if on_mask_edge(&prev, i, w, h) {
+                *m = false;
             }
         }
     }
+}
+
+/// Whether pixel `i` of the `w` x `h` mask is in it and on its edge: a 4-neighbour outside
+/// it, or the image's edge.
+pub(crate) fn on_mask_edge(mask: &[bool], i: usize, w: usize, h: usize) -> bool {
+    let (u, v) = (i % w, i / w);
+    mask[i]
+        && (u == 0
+            || v == 0
+            || u + 1 == w
+            || v + 1 == h
+            || !mask[i - 1]
+            || !mask[i + 1]
+            || !mask[i - w]
+            || !mask[i + w])
 }
 
 /// A screen pixel's measurement: its ray, the distance measured along it, and its weight (the
@@ -389,8 +424,15 @@ pub(crate) fn screen_points(
 ) -> Result<Vec<ScreenPoint>> {
     let w = spec.width as usize;
     let mut points: Vec<ScreenPoint> = Vec::new();
+    let mut refused: Vec<MaskRefusal> = Vec::new();
     for (frame, pose) in frames.iter().zip(poses) {
-        let mask = screen_mask(frame, hint.seed_for(spec, pose), config);
+        let mask = match try_screen_mask(frame, hint.seed_for(spec, pose), config) {
+            Ok(mask) => mask,
+            Err(why) => {
+                refused.push(why);
+                continue;
+            }
+        };
         for (i, _) in mask
             .iter()
             .enumerate()
@@ -425,9 +467,10 @@ pub(crate) fn screen_points(
             ScreenHint::Quad(_) => "valid pixels inside the prompt's corners",
         };
         return Err(FieldError::Data(format!(
-            "only {} screen pixels in {} frames: no screen in view ({wanted})",
+            "only {} screen pixels in {} frames: no screen in view ({wanted}){}",
             points.len(),
-            frames.len()
+            frames.len(),
+            refusal_summary(&refused)
         )));
     }
     let mut amps: Vec<f64> = points.iter().map(|q| q.weight.sqrt()).collect();
@@ -437,6 +480,77 @@ pub(crate) fn screen_points(
         q.capped = q.weight.min(cap * cap);
     }
     Ok(points)
+}
+
+/// What kept the frames in `refused` from giving a mask, most common first, with what the
+/// operator can do about it: `""` when nothing was refused.
+fn refusal_summary(refused: &[MaskRefusal]) -> String {
+    let mut parts: Vec<(usize, &str)> = [
+        (
+            MaskRefusal::ReachesEdge,
+            "the dark region reaches the image's edge (the screen does not fit in the view: \
+             sweep from farther away, or give the screen's corners as a prompt)",
+        ),
+        (
+            MaskRefusal::NoContrast,
+            "the image's border is not twice as bright as its centre (the screen fills the \
+             view, or nothing brighter surrounds it: sweep from farther away, or give its \
+             corners as a prompt)",
+        ),
+        (
+            MaskRefusal::Empty,
+            "the seed pixel is not darker than the border",
+        ),
+        (MaskRefusal::Outside, "the prompt is out of view"),
+    ]
+    .into_iter()
+    .map(|(why, text)| (refused.iter().filter(|&&r| r == why).count(), text))
+    .filter(|(count, _)| *count > 0)
+    .collect();
+    parts.sort_by_key(|part| std::cmp::Reverse(part.0));
+    if parts.is_empty() {
+        return String::new();
+    }
+    let listed: Vec<String> = parts
+        .iter()
+        .map(|(count, text)| format!("in {count}: {text}"))
+        .collect();
+    format!("; frames without a screen mask: {}", listed.join("; "))
+}
+
+/// Turns searched about the normal for the screen's rows, radians either way (8 degrees).
+const MAX_TURN_RAD: f64 = 0.14;
+
+/// The angle (radians, about the normal, from `x` towards `y`) by which to turn the axes of
+/// `points` (plane coordinates) so that the box holding all but their outer 0.2% has the
+/// least area: for a rectangle's pixels, the turn that puts the axes along its edges.
+fn edge_aligned_turn(points: &[[f64; 2]]) -> f64 {
+    if points.len() < 100 {
+        return 0.0;
+    }
+    let area = |a: f64| {
+        let (c, s) = (a.cos(), a.sin());
+        let mut us: Vec<f64> = points.iter().map(|p| p[0] * c + p[1] * s).collect();
+        let mut vs: Vec<f64> = points.iter().map(|p| p[1] * c - p[0] * s).collect();
+        let spread = |v: &mut Vec<f64>| {
+            let lo = (v.len() - 1) / 500;
+            let hi = v.len() - 1 - lo;
+            let low = *v.select_nth_unstable_by(lo, f64::total_cmp).1;
+            let high = *v.select_nth_unstable_by(hi, f64::total_cmp).1;
+            high - low
+        };
+        spread(&mut us) * spread(&mut vs)
+    };
+    let mut best = (0.0, area(0.0));
+    let steps = 70;
+    for k in -steps..=steps {
+        let a = MAX_TURN_RAD * f64::from(k) / f64::from(steps);
+        let found = area(a);
+        if found < best.1 {
+            best = (a, found);
+        }
+    }
+    best.0
 }
 
 impl ScreenSlab {
@@ -457,10 +571,29 @@ impl ScreenSlab {
 
     /// Finds the screen in the frames (outline in amplitude, plane in depth) and builds the
     /// slab around it. `poses` are the frames' sensor poses.
+    ///
+    /// The plane's orientation comes from the depth. Its distance comes from the outline
+    /// when at least six frames show it whole ([`crate::outline_depth`]): a panel
+    /// translucent all over returns the wall behind it too, and its depth reads centimetres
+    /// behind it (on the opaque phone panels the two agree to about 2 mm, the outline
+    /// nearer the truth). The rows run along the outline's edges.
     pub fn estimate(
         spec: &SensorSpec,
         frames: &[PhaseFrame],
         poses: &[Pose],
+        config: &SlabConfig,
+    ) -> Result<Self> {
+        Self::estimate_with_outline_poses(spec, frames, poses, poses, config)
+    }
+
+    /// [`ScreenSlab::estimate`] with the outline seen from `outline_poses` (the poses as
+    /// tracked, where `poses` have been turned to meet the outline: the outline cannot
+    /// place the plane from poses fitted to it).
+    pub fn estimate_with_outline_poses(
+        spec: &SensorSpec,
+        frames: &[PhaseFrame],
+        poses: &[Pose],
+        outline_poses: &[Pose],
         config: &SlabConfig,
     ) -> Result<Self> {
         let mean_forward = poses
@@ -518,6 +651,40 @@ impl ScreenSlab {
         }
         let x = x.normalize();
         let y = normal.cross(&x);
+        let mut origin = origin;
+        if let Some(found) = outline_offset(
+            spec,
+            frames,
+            outline_poses,
+            &hint,
+            config,
+            &PlaneAxes {
+                origin,
+                x,
+                y,
+                normal,
+            },
+        ) {
+            origin += normal * found.offset_m;
+        }
+        // The sensors' mean x axis sets the screen's rows only roughly (a hand rolls the
+        // sensor a little, and a sweep seen from below and one side rolls it more): the rows
+        // are turned about the normal to the angle at which the screen's pixels fill their
+        // bounding box best, its edges.
+        let crossings: Vec<[f64; 2]> = kept
+            .iter()
+            .step_by((kept.len() / 20_000).max(1))
+            .map(|q| {
+                let s0 = (origin - q.origin).dot(&normal) / q.ray.dot(&normal);
+                let p = q.origin + q.ray * s0 - origin;
+                [p.dot(&x), p.dot(&y)]
+            })
+            .collect();
+        let turn = edge_aligned_turn(&crossings);
+        let (x, y) = (
+            x * turn.cos() + y * turn.sin(),
+            y * turn.cos() - x * turn.sin(),
+        );
         let rot = Rotation3::from_matrix_unchecked(Matrix3::from_columns(&[x, y, normal]));
         let iso = Isometry3::from_parts(
             Translation3::from(origin),

@@ -6,6 +6,7 @@ use nirf_field::screen_prompt::ScreenPrompt;
 use nirf_field::slab::{ScreenSlab, SlabConfig};
 use nirf_tof::scene::{PanelPreset, WallMaterial};
 use nirf_tof::simulate::{SimulationConfig, Simulator};
+use nirf_tof::trajectory::{SweepConfig, TrackingNoise};
 use nirf_tof::truth::Truth;
 use nirf_tof::{Bundle, PhaseFrame, Pose, SensorSpec};
 
@@ -13,6 +14,16 @@ fn scan(
     preset: PanelPreset,
     wall: WallMaterial,
     seed: u64,
+) -> (Vec<PhaseFrame>, Vec<Pose>, Truth, SensorSpec) {
+    scan_with(preset, wall, seed, |_| {})
+}
+
+/// [`scan`] with the simulation changed by `adjust` first.
+fn scan_with(
+    preset: PanelPreset,
+    wall: WallMaterial,
+    seed: u64,
+    adjust: impl FnOnce(&mut SimulationConfig),
 ) -> (Vec<PhaseFrame>, Vec<Pose>, Truth, SensorSpec) {
     let dir = tempfile::tempdir().expect("tmp");
     let mut c = SimulationConfig {
@@ -23,6 +34,7 @@ fn scan(
     };
     c.scene.preset = preset;
     c.scene.wall = wall;
+    adjust(&mut c);
     let out = dir.path().join("scan");
     Simulator::new(c)
         .write(&out, None, &|| {})
@@ -126,7 +138,76 @@ fn a_screen_without_an_outline_is_refused_rather_than_guessed() {
     let (frames, poses, _, spec) = scan(PanelPreset::Axon30, WallMaterial::Steel, 4);
     let err = ScreenSlab::estimate(&spec, &frames, &poses, &SlabConfig::default())
         .expect_err("no outline");
-    assert!(err.to_string().contains("no screen in view"), "{err}");
+    let text = err.to_string();
+    assert!(text.contains("no screen in view"), "{err}");
+    // The error says what kept the frames out, and in how many of them.
+    assert!(
+        text.contains("frames without a screen mask: in ")
+            && text.contains("not twice as bright as its centre"),
+        "{err}"
+    );
+}
+
+#[test]
+fn the_plane_of_a_screen_translucent_all_over_is_placed_by_its_outline() {
+    // The field study's TV passes 30% of the light each way, so its pixels return the wall
+    // 8 cm behind it too: their depth alone put the plane 4.9 cm behind the panel (seed 2,
+    // exact poses), where the slab would miss the panel and the cameras behind it. The
+    // outline, seen from across the sweep, agrees with itself only at the panel's distance.
+    // Tracked poses drift by millimetres, which moves the whole slab sideways: their
+    // corners are checked against a slab with a 2 cm margin instead of 1 cm.
+    for (exact, max_offset_m, margin_m) in [(true, 0.004, 0.01), (false, 0.012, 0.02)] {
+        let (frames, poses, truth, spec) =
+            scan_with(PanelPreset::Tv65, WallMaterial::Paper, 2, |c| {
+                c.scene.cameras = 0;
+                if exact {
+                    c.tracking = TrackingNoise {
+                        position_m: 0.0,
+                        orientation_deg: 0.0,
+                        position_drift_m: 0.0,
+                        orientation_drift_deg: 0.0,
+                    };
+                }
+            });
+        let config = SlabConfig {
+            margin_m,
+            ..SlabConfig::default()
+        };
+        let slab =
+            ScreenSlab::estimate(&spec, &frames, &poses, &config).expect("the TV is in view");
+        assert_fits(
+            &format!("tv65, exact poses {exact}"),
+            &slab,
+            &truth,
+            1.0,
+            max_offset_m,
+            0.08,
+        );
+    }
+}
+
+#[test]
+fn a_screen_too_large_for_the_view_is_refused_with_what_to_do() {
+    // From a metre, the 65-inch TV overflows the sensor's 66 x 56 degree view in every
+    // frame: its dark region reaches the image's edge, and there is no outline to fit.
+    let (frames, poses, _, spec) = scan_with(PanelPreset::Tv65, WallMaterial::Paper, 2, |c| {
+        c.scene.cameras = 0;
+        c.sweep = Some(SweepConfig {
+            distance_m: 0.9,
+            ..SweepConfig::tv()
+        });
+    });
+    let err = ScreenSlab::estimate(&spec, &frames, &poses, &SlabConfig::default())
+        .expect_err("the screen does not fit");
+    let text = err.to_string();
+    // At 0.9 m the panel fills the whole border, so no frame has a brighter surround.
+    assert!(
+        text.contains("no screen in view")
+            && text.contains("frames without a screen mask: in 60: ")
+            && text.contains("the screen fills the view")
+            && text.contains("sweep from farther away"),
+        "{err}"
+    );
 }
 
 #[test]

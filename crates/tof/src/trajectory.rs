@@ -50,10 +50,13 @@ impl SweepConfig {
         }
     }
 
-    /// A TV sweep at about 1.2 m.
+    /// A TV sweep at about 2 m: the whole 65-inch panel (1.43 x 0.81 m) stays inside the
+    /// sensor's 66 x 56 degree view across the 120-degree sweep, its near edge included,
+    /// so every frame shows the screen's outline. From 1.2 m it overflowed the view in most
+    /// frames, and the screen could not be outlined in half the scans.
     pub fn tv() -> Self {
         Self {
-            distance_m: 1.2,
+            distance_m: 2.0,
             aim_error_m: 0.08,
             ..Self::phone()
         }

@@ -409,18 +409,34 @@ fn eval_quick_writes_a_table_and_one_record_per_scan() {
         .expect("scans")
         .count();
     assert_eq!(records, 6);
-    // At TV distance the screen fills the view and no outline is found: the row says so.
+    // The TV is swept from 2 m, where its whole outline is in view: its screen is found,
+    // the corners within 3 cm of the truth's (1.43 x 0.805 m about the origin; tracked
+    // poses drift by millimetres).
     let tv: serde_json::Value = serde_json::from_slice(
         &std::fs::read(out_dir.join("scans/no-camera-tv65-no-camera-1000-combined-filter.json"))
             .expect("the TV's record"),
     )
     .expect("JSON");
-    assert!(
-        tv["outcome"]["error"]
-            .as_str()
-            .is_some_and(|e| e.contains("no screen")),
-        "{tv}"
-    );
+    assert!(tv["outcome"].get("error").is_none(), "{tv}");
+    let corners = tv["detections"]["screen"]["corners_m"]
+        .as_array()
+        .expect("the TV's corners");
+    assert_eq!(corners.len(), 4, "{tv}");
+    for (corner, truth) in corners.iter().zip([
+        [-0.715, -0.4025],
+        [0.715, -0.4025],
+        [0.715, 0.4025],
+        [-0.715, 0.4025],
+    ]) {
+        for axis in 0..3 {
+            let want = truth.get(axis).copied().unwrap_or(0.0);
+            let got = corner[axis].as_f64().expect("a number");
+            assert!(
+                (got - want).abs() < 0.03,
+                "corner {corner} against {truth:?}: {tv}"
+            );
+        }
+    }
     let summary: serde_json::Value =
         serde_json::from_slice(&std::fs::read(out_dir.join("summary.json")).expect("summary"))
             .expect("JSON");
