@@ -142,12 +142,7 @@ pub fn fit(
         FieldError::Data(m) => FieldError::Data(format!("preparing {}: {m}", bundle.location())),
         other => other,
     })?;
-    let layout = FieldLayout::for_slab(
-        &data.slab,
-        data.frames.len(),
-        data.sensor.modulation_hz,
-        &settings.layout_config(),
-    );
+    let layout = FieldLayout::for_scan(&data, &settings.layout_config());
     let set = data.training_set();
     let config = settings.train_config();
     let mut trainer = Trainer::new(

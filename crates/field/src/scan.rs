@@ -4,6 +4,7 @@
 
 use std::path::Path;
 
+use nalgebra::Vector3;
 use nirf_tof::{Bundle, Pose, SensorSpec};
 use serde::{Deserialize, Serialize};
 
@@ -72,6 +73,26 @@ pub fn time_code_frame(k: usize, heldout: &[usize], frames: usize) -> usize {
 }
 
 impl ScanData {
+    /// Width of one pixel on the screen at the median distance from the training poses to
+    /// the slab's centre, metres (head-on; an oblique view spreads it further).
+    pub fn pixel_footprint_m(&self) -> f64 {
+        let centre = self.slab.to_world(&Vector3::new(
+            0.5 * (self.slab.min[0] + self.slab.max[0]),
+            0.5 * (self.slab.min[1] + self.slab.max[1]),
+            0.0,
+        ));
+        let mut distances: Vec<f64> = self
+            .poses
+            .iter()
+            .map(|p| (p.position() - centre).norm())
+            .collect();
+        if distances.is_empty() {
+            return 0.0;
+        }
+        distances.sort_by(f64::total_cmp);
+        distances[distances.len() / 2] / self.sensor.intrinsics.fx
+    }
+
     /// Reads every frame of `bundle`, finds the slab and gathers the rays crossing it.
     pub fn from_bundle(bundle: &Bundle, slab_config: &SlabConfig) -> Result<Self> {
         let m = bundle.manifest();
@@ -216,6 +237,12 @@ impl ScanData {
 pub struct LayoutConfig {
     /// Grid cells at most.
     pub max_cells: usize,
+    /// Where `max_cells` would leave lateral cells more than 1.5 pixel footprints wide on
+    /// the screen (a TV seen from 2 m: 7.4 mm pixels, where 250 000 cells are 12.8 mm wide
+    /// and a camera's return is smeared over the panel around it), the budget grows to make
+    /// them one footprint wide, up to this many cells ([`FieldLayout::for_scan`]). The
+    /// phone presets stay under 1.5 (1.36 with the quick evaluation's 60 000 cells).
+    pub max_cells_at_pixel_scale: usize,
     /// Depth resolution of the grid, metres.
     pub depth_cell_m: f64,
     /// Features per cell.
@@ -236,6 +263,7 @@ impl Default for LayoutConfig {
     fn default() -> Self {
         Self {
             max_cells: 250_000,
+            max_cells_at_pixel_scale: 1_000_000,
             depth_cell_m: 0.0015,
             features: 8,
             hidden: 32,
@@ -264,7 +292,25 @@ pub struct FieldLayout {
 }
 
 impl FieldLayout {
-    /// The layout for `slab` with `frames` time codes, starting from the screen's surface.
+    /// The layout for `data`'s slab and frames: [`FieldLayout::for_slab`], except that
+    /// lateral cells more than 1.5 pixel footprints wide (on the screen, at the scan's
+    /// median distance) are made one footprint wide where `config.max_cells_at_pixel_scale`
+    /// allows.
+    pub fn for_scan(data: &ScanData, config: &LayoutConfig) -> Self {
+        let max_cells = pixel_scale_budget(&data.slab.size(), data.pixel_footprint_m(), config);
+        Self::for_slab(
+            &data.slab,
+            data.frames.len(),
+            data.sensor.modulation_hz,
+            &LayoutConfig {
+                max_cells,
+                ..config.clone()
+            },
+        )
+    }
+
+    /// The layout for `slab` with `frames` time codes, starting from the screen's surface:
+    /// at most `config.max_cells` cells, cubes across the screen no smaller than 1.5 mm.
     pub fn for_slab(
         slab: &ScreenSlab,
         frames: usize,
@@ -272,7 +318,7 @@ impl FieldLayout {
         config: &LayoutConfig,
     ) -> Self {
         let size = slab.size();
-        let nz = ((size[2] / config.depth_cell_m).round() as usize).clamp(4, 64);
+        let nz = depth_cells(&size, config);
         let lateral = ((size[0] * size[1] * nz as f64) / config.max_cells as f64)
             .sqrt()
             .max(0.0015);
@@ -316,9 +362,85 @@ impl FieldLayout {
     }
 }
 
+/// Lateral cells up to this many pixel footprints wide are left as the budget makes them
+/// (see [`LayoutConfig::max_cells_at_pixel_scale`]).
+const COARSEST_FOOTPRINTS: f64 = 1.5;
+
+/// The cell budget for a slab of `size` seen with pixels `footprint` metres wide on the
+/// screen ([`LayoutConfig::max_cells_at_pixel_scale`]).
+fn pixel_scale_budget(size: &[f64; 3], footprint: f64, config: &LayoutConfig) -> usize {
+    if footprint <= 0.0 {
+        return config.max_cells;
+    }
+    let nz = depth_cells(size, config) as f64;
+    let at_pixel_scale = size[0] * size[1] * nz / (footprint * footprint);
+    if at_pixel_scale > COARSEST_FOOTPRINTS.powi(2) * config.max_cells as f64 {
+        (at_pixel_scale.ceil() as usize).min(config.max_cells_at_pixel_scale.max(config.max_cells))
+    } else {
+        config.max_cells
+    }
+}
+
+/// Grid cells through the slab's depth (`size[2]`): `config.depth_cell_m` each, 4 to 64.
+fn depth_cells(size: &[f64; 3], config: &LayoutConfig) -> usize {
+    ((size[2] / config.depth_cell_m).round() as usize).clamp(4, 64)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_field_coarser_than_a_pixel_on_the_screen_is_made_finer() {
+        let config = LayoutConfig::default();
+        let quick = LayoutConfig {
+            max_cells: 60_000,
+            ..LayoutConfig::default()
+        };
+        // A phone at 60 cm (2.2 mm pixels): 1.5 mm cells with the default budget, 3.0 mm
+        // (1.36 pixels) with the quick one; both stay as they are.
+        let phone = [0.176, 0.094, 0.05];
+        assert_eq!(pixel_scale_budget(&phone, 0.0022, &config), 250_000);
+        assert_eq!(pixel_scale_budget(&phone, 0.0022, &quick), 60_000);
+        // The TV at 2 m (7.4 mm pixels): 12.8 mm cells (1.7 pixels) with the default budget,
+        // so the budget grows to one pixel a cell, 33 cells deep.
+        let tv = [1.45, 0.85, 0.05];
+        let want = (1.45 * 0.85 * 33.0 / (0.0074f64 * 0.0074)).ceil() as usize;
+        for c in [&config, &quick] {
+            assert_eq!(pixel_scale_budget(&tv, 0.0074, c), want);
+        }
+        let capped = LayoutConfig {
+            max_cells_at_pixel_scale: 400_000,
+            ..LayoutConfig::default()
+        };
+        assert_eq!(pixel_scale_budget(&tv, 0.0074, &capped), 400_000);
+        // A footprint that could not be measured leaves the budget alone.
+        assert_eq!(pixel_scale_budget(&tv, 0.0, &config), 250_000);
+        // The layout made from the grown budget has cells about one pixel wide.
+        let slab = ScreenSlab {
+            local_to_world: Pose::at([0.0, 0.0, 0.0]),
+            min: [-0.725, -0.425, -0.01],
+            max: [0.725, 0.425, 0.04],
+            plane_scatter_m: 0.001,
+            screen_pixels: 1000,
+        };
+        let layout = FieldLayout::for_slab(
+            &slab,
+            60,
+            11.78e6,
+            &LayoutConfig {
+                max_cells: want,
+                ..LayoutConfig::default()
+            },
+        );
+        for a in 0..2 {
+            assert!(
+                (layout.grid.cell[a] - 0.0074).abs() < 0.0003,
+                "{:?}",
+                layout.grid.cell
+            );
+        }
+    }
 
     #[test]
     fn held_out_frames_borrow_the_nearest_trained_time_code() {

@@ -76,12 +76,7 @@ pub fn run(args: BenchTrainArgs) -> anyhow::Result<()> {
         refine_poses: !args.no_pose_refinement,
         ..FitSettings::with_iters(args.iters)
     };
-    let layout = FieldLayout::for_slab(
-        &data.slab,
-        data.frames.len(),
-        data.sensor.modulation_hz,
-        &settings.layout_config(),
-    );
+    let layout = FieldLayout::for_scan(&data, &settings.layout_config());
     let set = data.training_set();
     let prepare_s = prepare.elapsed().as_secs_f64();
     let config = settings.train_config();
