@@ -32,7 +32,8 @@ pub struct FitSettings {
     pub halve_every: usize,
     /// Samples per ray.
     pub samples: usize,
-    /// Grid cells at most.
+    /// Grid cells at most, unless that leaves cells over 1.5 pixels wide on the screen (a TV
+    /// seen from metres): then up to 1 000 000, one pixel a cell.
     pub max_cells: usize,
     /// Seed of every random choice in training.
     pub seed: u64,

@@ -41,7 +41,8 @@ pub struct DemoArgs {
     /// Rays per step.
     #[arg(long, default_value_t = 2048)]
     batch_rays: usize,
-    /// Grid cells at most.
+    /// Grid cells at most, unless that leaves cells over 1.5 pixels wide on the screen (a TV
+    /// seen from metres): then up to 1 000 000, one pixel a cell.
     #[arg(long, default_value_t = 250_000)]
     max_cells: usize,
     /// Compute device of the train stage: flex (CPU), cuda, wgpu.

@@ -49,7 +49,8 @@ pub struct DetectArgs {
     /// Rays per step when training first.
     #[arg(long, default_value_t = 2048)]
     batch_rays: usize,
-    /// Grid cells at most when training first.
+    /// Grid cells at most when training first, unless that leaves cells over 1.5 pixels
+    /// wide on the screen (a TV seen from metres): then up to 1 000 000, one pixel a cell.
     #[arg(long, default_value_t = 250_000)]
     max_cells: usize,
     /// Compute device: flex (CPU), cuda, wgpu.

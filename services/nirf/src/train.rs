@@ -44,7 +44,8 @@ pub struct TrainArgs {
     /// Samples per ray.
     #[arg(long, default_value_t = 64)]
     samples: usize,
-    /// Grid cells at most.
+    /// Grid cells at most, unless that leaves cells over 1.5 pixels wide on the screen (a TV
+    /// seen from metres): then up to 1 000 000, one pixel a cell.
     #[arg(long, default_value_t = 250_000)]
     max_cells: usize,
     /// Seed of initialisation and batches.
