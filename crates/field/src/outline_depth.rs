@@ -28,21 +28,6 @@ struct Outline {
     rays: Vec<Vector3<f64>>,
 }
 
-/// What the search found.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct OutlineOffset {
-    /// Distance along the normal from the depth's plane to the outline's, metres (positive
-    /// away from the sensors when `normal` points away from them).
-    pub offset_m: f64,
-    /// Spread of the edges across frames at that offset, metres (the robust standard
-    /// deviation, averaged over the four edges).
-    pub spread_m: f64,
-    /// The same spread at the depth's own plane, metres.
-    pub spread_at_depth_m: f64,
-    /// Frames whose outline took part.
-    pub frames: usize,
-}
-
 /// The plane a search starts from: a point on it and its axes (`x` and `y` along the
 /// screen's edges, `normal` out of the plane; all unit and orthogonal).
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -57,9 +42,11 @@ pub struct PlaneAxes {
     pub normal: Vector3<f64>,
 }
 
-/// The offset along `plane.normal` at which the screen's outline, seen from every frame,
-/// agrees best with itself; `None` with fewer than six frames showing a whole outline or
-/// for a corner prompt (whose polygon is the operator's, not the data's).
+/// The offset along `plane.normal` (metres, positive away from the sensors when the normal
+/// points away from them) at which the screen's outline, seen from every frame, agrees best
+/// with itself: the least mean robust spread across frames of the four edges. `None` with
+/// fewer than six frames showing a whole outline or for a corner prompt (whose polygon is
+/// the operator's, not the data's).
 pub fn outline_offset(
     spec: &SensorSpec,
     frames: &[PhaseFrame],
@@ -67,7 +54,7 @@ pub fn outline_offset(
     hint: &ScreenHint,
     config: &SlabConfig,
     plane: &PlaneAxes,
-) -> Option<OutlineOffset> {
+) -> Option<f64> {
     if matches!(hint, ScreenHint::Quad(_)) {
         return None;
     }
@@ -110,12 +97,7 @@ pub fn outline_offset(
             best = (d, s);
         }
     }
-    Some(OutlineOffset {
-        offset_m: best.0,
-        spread_m: best.1,
-        spread_at_depth_m: spread(0.0),
-        frames: outlines.len(),
-    })
+    Some(best.0)
 }
 
 /// Mean over the four edges (left, right, top, bottom along the axes `x`, `y`) of the

@@ -652,7 +652,7 @@ impl ScreenSlab {
         let x = x.normalize();
         let y = normal.cross(&x);
         let mut origin = origin;
-        if let Some(found) = outline_offset(
+        if let Some(offset_m) = outline_offset(
             spec,
             frames,
             outline_poses,
@@ -665,7 +665,7 @@ impl ScreenSlab {
                 normal,
             },
         ) {
-            origin += normal * found.offset_m;
+            origin += normal * offset_m;
         }
         // The sensors' mean x axis sets the screen's rows only roughly (a hand rolls the
         // sensor a little, and a sweep seen from below and one side rolls it more): the rows
