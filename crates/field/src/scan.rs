@@ -145,16 +145,7 @@ impl ScanData {
                 let Some(ray) = slab.pixel_ray_local(&spec, pose, i) else {
                     continue;
                 };
-                // Only rays that meet the screen itself (the slab less its margin): through
-                // the margin a ray sees the wall behind, which the slab cannot hold.
-                let m = slab_config.margin_m;
-                let on_screen = ray.surface_crossing().is_some_and(|(cx, cy)| {
-                    cx >= slab.min[0] + m
-                        && cx <= slab.max[0] - m
-                        && cy >= slab.min[1] + m
-                        && cy <= slab.max[1] - m
-                });
-                if !on_screen {
+                if !slab.meets_screen(&ray, slab_config.margin_m) {
                     continue;
                 }
                 fr.pixels.push(i as u32);

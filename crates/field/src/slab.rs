@@ -554,6 +554,18 @@ fn edge_aligned_turn(points: &[[f64; 2]]) -> f64 {
 }
 
 impl ScreenSlab {
+    /// Whether `ray` meets the screen itself: it crosses the surface inside the slab less
+    /// `margin_m` on each side. Through the margin a ray sees the wall behind, which the slab
+    /// cannot hold, so only these rays are trained on and scored.
+    pub fn meets_screen(&self, ray: &SlabRay, margin_m: f64) -> bool {
+        ray.surface_crossing().is_some_and(|(cx, cy)| {
+            cx >= self.min[0] + margin_m
+                && cx <= self.max[0] - margin_m
+                && cy >= self.min[1] + margin_m
+                && cy <= self.max[1] - margin_m
+        })
+    }
+
     /// The ray of pixel index `pixel` (`v * width + u`) from `pose`, in the slab's frame, if it
     /// crosses the box.
     pub fn pixel_ray_local(&self, spec: &SensorSpec, pose: &Pose, pixel: usize) -> Option<SlabRay> {

@@ -329,6 +329,12 @@ pub struct RenderArgs {
     /// The PNG to write (amplitude preview of the rendered phase outputs).
     #[arg(long)]
     out: PathBuf,
+    /// Also write the rendered phase outputs as an `.npy` array of shape (height, width, 3),
+    /// float32: P1 and P2 in counts (the first two channels, as in the simulator's noise-free
+    /// files), NaN where a pixel's ray misses the field's slab, and 1 where the ray meets the
+    /// screen itself (the pixels training and scoring use), else 0.
+    #[arg(long)]
+    npy: Option<PathBuf>,
     /// Compute device: flex (CPU), cuda, wgpu.
     #[arg(long, default_value = "flex")]
     device: String,
@@ -354,8 +360,11 @@ pub fn run_render(args: RenderArgs) -> anyhow::Result<()> {
     let code = nirf_field::scan::time_code_frame(args.frame, &heldout, meta.poses.len()) as i64;
     let mut rays = RayBatch::default();
     let mut pixels = Vec::new();
-    for i in 0..w * h {
+    let mut on_screen = vec![false; w * h];
+    let margin = nirf_field::slab::SlabConfig::default().margin_m;
+    for (i, on) in on_screen.iter_mut().enumerate() {
         if let Some(ray) = meta.slab.pixel_ray_local(spec, pose, i) {
+            *on = meta.slab.meets_screen(&ray, margin);
             ray.push_into(&mut rays, code);
             pixels.push(i);
         }
@@ -371,6 +380,18 @@ pub fn run_render(args: RenderArgs) -> anyhow::Result<()> {
     }
     std::fs::write(&args.out, amplitude_preview(&frame).upscaled(2).to_png())
         .with_context(|| format!("writing {}", args.out.display()))?;
+    if let Some(npy) = &args.npy {
+        let mut data = vec![f32::NAN; w * h * 3];
+        for (i, &on) in on_screen.iter().enumerate() {
+            data[3 * i + 2] = if on { 1.0 } else { 0.0 };
+        }
+        for (j, &i) in pixels.iter().enumerate() {
+            data[3 * i] = p1[j];
+            data[3 * i + 1] = p2[j];
+        }
+        std::fs::write(npy, nirf_tof::bundle::npy::write_f32(&[h, w, 3], &data))
+            .with_context(|| format!("writing {}", npy.display()))?;
+    }
     println!(
         "rendered frame {} ({} screen pixels) to {}",
         args.frame,

@@ -252,6 +252,71 @@ fn train_then_render_a_scan() {
     ]);
     assert!(out.status.success(), "{}", text(&out));
     assert_eq!(png_size(&png), (704, 572));
+    // The same frame as numbers: P1 and P2 in counts where rays meet the slab, NaN elsewhere,
+    // at the level of the simulator's noise-free outputs, and which pixels see the screen.
+    let npy = dir.path().join("frame.npy");
+    let out = nirf(&[
+        "render",
+        m,
+        "--frame",
+        "3",
+        "--out",
+        png.to_str().expect("utf-8"),
+        "--npy",
+        npy.to_str().expect("utf-8"),
+    ]);
+    assert!(out.status.success(), "{}", text(&out));
+    let rendered = nirf_tof::bundle::npy::read(&std::fs::read(&npy).expect("npy"), "frame", "x")
+        .expect("a valid npy");
+    assert_eq!(rendered.shape, vec![286, 352, 3]);
+    let truth_path = dir.path().join("scan.noise_free/000003.npy");
+    let truth = nirf_tof::bundle::npy::read(&std::fs::read(&truth_path).expect("truth"), "t", "x")
+        .expect("a valid npy");
+    let channels = truth.data.len() / (286 * 352);
+    let (mut rendered_amp, mut truth_amp, mut missed, mut screen) = (Vec::new(), Vec::new(), 0, 0);
+    for i in 0..286 * 352 {
+        let (p1, p2, on) = (
+            rendered.data[3 * i],
+            rendered.data[3 * i + 1],
+            rendered.data[3 * i + 2],
+        );
+        if p1.is_nan() {
+            assert!(p2.is_nan(), "pixel {i}: P1 missing but P2 {p2}");
+            assert_eq!(on, 0.0, "pixel {i} misses the slab but meets the screen");
+            missed += 1;
+            continue;
+        }
+        if on == 1.0 {
+            screen += 1;
+            rendered_amp.push(p1.hypot(p2));
+            truth_amp.push(truth.data[channels * i].hypot(truth.data[channels * i + 1]));
+        } else {
+            assert_eq!(on, 0.0, "pixel {i}: screen flag {on}");
+        }
+    }
+    let shown: usize = text(&out)
+        .split(" screen pixels")
+        .next()
+        .and_then(|s| s.rsplit('(').next())
+        .and_then(|s| s.parse().ok())
+        .expect("the pixel count printed");
+    assert_eq!(286 * 352 - missed, shown);
+    assert!(
+        missed > 0 && screen > 1000 && screen < shown,
+        "{shown} rendered, {screen} on the screen, {missed} missed"
+    );
+    let median = |v: &mut Vec<f32>| {
+        v.sort_by(f32::total_cmp);
+        v[v.len() / 2]
+    };
+    // In counts, not training units (where the median is 1): a field of 20 steps is only
+    // roughly fitted, so within a factor of 10 of the truth's level.
+    let (r, t) = (median(&mut rendered_amp), median(&mut truth_amp));
+    assert!(t > 20.0, "truth's median {t} counts");
+    assert!(
+        r > t / 10.0 && r < t * 10.0,
+        "median amplitude {r} against {t}"
+    );
     // The field's density as glTF: the screen's sheet gives a surface.
     let glb = dir.path().join("density.glb");
     let out = nirf(&["mesh", m, "--out", glb.to_str().expect("utf-8"), "--json"]);
