@@ -6,8 +6,9 @@
 //! onto the region's. For points on the screen's plane that is what matters: a position
 //! error and the rotation that cancels its image shift are indistinguishable there.
 //!
-//! Frames whose region is not found (no outline, or the region reaches the image's edge)
-//! keep their pose.
+//! Frames whose region is not found (no outline, or the region reaches the image's edge),
+//! or is not the whole screen (its area disagrees with the projected rectangle's), keep
+//! their pose.
 
 use std::collections::VecDeque;
 
@@ -26,6 +27,10 @@ pub struct AlignReport {
     pub aligned: usize,
     /// Frames left as they were (no outline found).
     pub skipped: usize,
+    /// Frames left as they were because their region is not the whole screen (its area
+    /// disagrees with the projected rectangle's, as when a bright streak cuts it).
+    #[serde(default)]
+    pub cut: usize,
     /// Median image shift corrected (before the correction), pixels.
     pub median_shift_px: f64,
 }
@@ -74,15 +79,15 @@ pub fn filled_screen_region(frame: &PhaseFrame, seed: MaskSeed, config: &SlabCon
     outside.iter().map(|o| !o).collect()
 }
 
-/// Centroid of the image area the rectangle `rect` (`[x0, y0, x1, y1]` on the slab's plane,
-/// local metres) covers from `pose`, clipped to the image; `None` when a corner is behind
-/// the sensor or nothing is left.
+/// Centroid and area (pixels) of the image area the rectangle `rect` (`[x0, y0, x1, y1]` on
+/// the slab's plane, local metres) covers from `pose`, clipped to the image; `None` when a
+/// corner is behind the sensor or nothing is left.
 fn projected_centroid(
     spec: &SensorSpec,
     pose: &Pose,
     slab: &ScreenSlab,
     rect: [f64; 4],
-) -> Option<[f64; 2]> {
+) -> Option<([f64; 2], f64)> {
     let mut polygon = Vec::with_capacity(4);
     for (x, y) in [
         (rect[0], rect[1]),
@@ -115,7 +120,7 @@ fn projected_centroid(
         cx += (p[0] + q[0]) * cross;
         cy += (p[1] + q[1]) * cross;
     }
-    (area.abs() > 1e-9).then(|| [cx / (3.0 * area), cy / (3.0 * area)])
+    (area.abs() > 1e-9).then(|| ([cx / (3.0 * area), cy / (3.0 * area)], 0.5 * area.abs()))
 }
 
 /// One Sutherland-Hodgman step: the part of `polygon` on one side of `coordinate[axis] =
@@ -142,8 +147,20 @@ fn clip(polygon: &[[f64; 2]], axis: usize, bound: f64, keep_below: bool) -> Vec<
     out
 }
 
+/// How far a frame's region may be from the scan's usual share of its projected rectangle
+/// and still be trusted: 6%, about what a pixel of noise all round its outline gives.
+const REGION_AREA_TOLERANCE: f64 = 0.06;
+
 /// Turns each pose so that the projection of the screen rectangle `rect` (in `slab`'s local
 /// frame) is centred on the frame's own screen region. Two rounds per frame.
+///
+/// A frame's region is only trusted when its area agrees with the projected rectangle's as
+/// the scan's other frames do (within [`REGION_AREA_TOLERANCE`] of their median ratio). A
+/// bright streak of the panel's pattern that runs across the whole screen cuts the dark
+/// region in two, and the seed keeps one side: its centroid then lies a quarter of the
+/// screen off, and turning the pose onto it put Fold4's poses 2 to 3.5 degrees off, against
+/// tracking's 0.2 to 0.8, so that the field could not place the streaks in view direction:
+/// it rendered them at a seventh of their brightness, even in the frames it trained on.
 pub fn align_to_outline(
     spec: &SensorSpec,
     frames: &[PhaseFrame],
@@ -155,29 +172,50 @@ pub fn align_to_outline(
 ) -> (Vec<Pose>, AlignReport) {
     let w = spec.width as usize;
     let mut report = AlignReport::default();
+    // Each frame's region centroid and its area over the projected rectangle's.
+    let seen: Vec<Option<([f64; 2], f64)>> = frames
+        .iter()
+        .zip(poses)
+        .zip(seeds)
+        .map(|((frame, pose), seed)| {
+            let region = filled_screen_region(frame, *seed, config);
+            let count = region.iter().filter(|r| **r).count();
+            if count < 50 {
+                return None;
+            }
+            let (_, area) = projected_centroid(spec, pose, slab, rect)?;
+            let (mut su, mut sv) = (0.0, 0.0);
+            for (i, _) in region.iter().enumerate().filter(|(_, r)| **r) {
+                su += (i % w) as f64;
+                sv += (i / w) as f64;
+            }
+            let c = count as f64;
+            Some(([su / c, sv / c], c / area.max(1.0)))
+        })
+        .collect();
+    let mut ratios: Vec<f64> = seen.iter().flatten().map(|s| s.1).collect();
+    ratios.sort_by(f64::total_cmp);
+    let usual = ratios.get(ratios.len() / 2).copied().unwrap_or(1.0);
     let mut shifts = Vec::new();
     let mut out = Vec::with_capacity(poses.len());
-    for ((frame, pose), seed) in frames.iter().zip(poses).zip(seeds) {
-        let region = filled_screen_region(frame, *seed, config);
-        let count = region.iter().filter(|r| **r).count();
-        if count < 50 {
+    for (pose, found) in poses.iter().zip(&seen) {
+        let Some((centroid, ratio)) = *found else {
             report.skipped += 1;
             out.push(*pose);
             continue;
+        };
+        if (ratio / usual - 1.0).abs() > REGION_AREA_TOLERANCE {
+            report.cut += 1;
+            out.push(*pose);
+            continue;
         }
-        let (mut su, mut sv) = (0.0, 0.0);
-        for (i, _) in region.iter().enumerate().filter(|(_, r)| **r) {
-            su += (i % w) as f64;
-            sv += (i / w) as f64;
-        }
-        let seen = [su / count as f64, sv / count as f64];
         let mut current = *pose;
         let mut first = None;
         for _ in 0..2 {
-            let Some(projected) = projected_centroid(spec, &current, slab, rect) else {
+            let Some((projected, _)) = projected_centroid(spec, &current, slab, rect) else {
                 break;
             };
-            let (du, dv) = (seen[0] - projected[0], seen[1] - projected[1]);
+            let (du, dv) = (centroid[0] - projected[0], centroid[1] - projected[1]);
             first.get_or_insert(du.hypot(dv));
             // Turning the camera by theta about its y axis moves image points by
             // -fx * theta; about its x axis by +fy * phi.

@@ -11,6 +11,13 @@ use nirf_tof::{PhaseFrame, Pose, SensorSpec};
 /// A 150 x 70 mm dark screen at z = 0 (amplitude 10) on a bright wall (amplitude 400), seen
 /// from `pose`.
 fn frame(spec: &SensorSpec, pose: &Pose) -> PhaseFrame {
+    frame_with_streak(spec, pose, None)
+}
+
+/// [`frame`], with a bright vertical streak of the panel's pattern (amplitude 900) from top to
+/// bottom of the screen over `streak = [x0, x1]` (metres), as a streak panel shows when the
+/// sensor faces that column.
+fn frame_with_streak(spec: &SensorSpec, pose: &Pose, streak: Option<[f64; 2]>) -> PhaseFrame {
     let mut f = PhaseFrame::zeros(spec.width, spec.height);
     let iso = pose.isometry();
     for i in 0..f.p1.len() {
@@ -22,8 +29,9 @@ fn frame(spec: &SensorSpec, pose: &Pose) -> PhaseFrame {
         let d = iso.rotation * Vector3::new(rc[0], rc[1], rc[2]);
         let o = iso.translation.vector;
         let p = o + d * (-o.z / d.z);
+        let in_streak = streak.is_some_and(|[x0, x1]| p.x >= x0 && p.x <= x1);
         let a = if p.x.abs() <= 0.075 && p.y.abs() <= 0.035 {
-            10.0
+            if in_streak { 900.0 } else { 10.0 }
         } else {
             400.0
         };
@@ -82,7 +90,7 @@ fn a_pose_turned_a_few_tenths_of_a_degree_is_brought_back_onto_the_screen() {
         &[MaskSeed::Centre; 3],
         &SlabConfig::default(),
     );
-    assert_eq!((report.aligned, report.skipped), (3, 0));
+    assert_eq!((report.aligned, report.skipped, report.cut), (3, 0, 0));
     // 0.3 degrees is about 1.5 pixels: the correction found that much.
     assert!(report.median_shift_px > 1.0, "{report:?}");
     for ((a, t), e) in aligned.iter().zip(&tracked).zip(&exact) {
@@ -120,4 +128,71 @@ fn a_frame_without_an_outline_keeps_its_pose() {
     );
     assert_eq!((report.aligned, report.skipped), (0, 1));
     assert_eq!(aligned[0], pose);
+}
+
+#[test]
+fn a_frame_whose_screen_a_bright_streak_cuts_keeps_its_pose() {
+    let spec = SensorSpec::nimbus_3d();
+    let slab = phone_slab();
+    let rect = [-0.075, -0.035, 0.075, 0.035];
+    let (mut frames, mut tracked, mut exact) = (Vec::new(), Vec::new(), Vec::new());
+    for (k, x) in [-0.15, -0.05, 0.05, 0.15].into_iter().enumerate() {
+        let pose = Pose::look_at(
+            Vector3::new(x, 0.02, -0.6),
+            Vector3::new(0.01, -0.005, 0.0),
+            Vector3::y(),
+            0.0,
+        );
+        // In frame 1 a streak runs down the screen right of its centre: the dark region
+        // around the centre is only the screen's left 70%.
+        let streak = (k == 1).then_some([0.03, 0.045]);
+        frames.push(frame_with_streak(&spec, &pose, streak));
+        let mut iso = pose.isometry();
+        iso.rotation *=
+            UnitQuaternion::from_euler_angles(0.2f64.to_radians(), 0.3f64.to_radians(), 0.0);
+        tracked.push(Pose::from_isometry(&iso));
+        exact.push(pose);
+    }
+    let (aligned, report) = align_to_outline(
+        &spec,
+        &frames,
+        &tracked,
+        &slab,
+        rect,
+        &[MaskSeed::Centre; 4],
+        &SlabConfig::default(),
+    );
+    assert_eq!(
+        (report.aligned, report.cut, report.skipped),
+        (3, 1, 0),
+        "{report:?}"
+    );
+    // The cut frame keeps its tracked pose: 0.36 degrees off, not the degrees that turning
+    // onto the left part's centroid would give.
+    assert_eq!(aligned[1], tracked[1]);
+    let turn_deg = |a: &Pose, b: &Pose| {
+        (a.isometry().rotation.inverse() * b.isometry().rotation)
+            .angle()
+            .to_degrees()
+    };
+    assert!(turn_deg(&aligned[1], &exact[1]) < 0.4);
+    // The others are aligned as before.
+    for k in [0, 2, 3] {
+        assert!(
+            turn_deg(&aligned[k], &exact[k]) < turn_deg(&tracked[k], &exact[k]) / 2.0,
+            "frame {k}"
+        );
+    }
+    // Without the streak, that frame is aligned too.
+    frames[1] = frame(&spec, &exact[1]);
+    let (_, report) = align_to_outline(
+        &spec,
+        &frames,
+        &tracked,
+        &slab,
+        rect,
+        &[MaskSeed::Centre; 4],
+        &SlabConfig::default(),
+    );
+    assert_eq!((report.aligned, report.cut), (4, 0), "{report:?}");
 }
