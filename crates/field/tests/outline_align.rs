@@ -52,6 +52,24 @@ fn phone_slab() -> ScreenSlab {
     }
 }
 
+/// [`align_to_outline`] of `tracked` onto `frames` over the phone slab's screen, each
+/// frame's region sought at the image centre.
+fn align_phone(
+    spec: &SensorSpec,
+    frames: &[PhaseFrame],
+    tracked: &[Pose],
+) -> (Vec<Pose>, nirf_field::outline_align::AlignReport) {
+    align_to_outline(
+        spec,
+        frames,
+        tracked,
+        &phone_slab(),
+        [-0.075, -0.035, 0.075, 0.035],
+        &vec![MaskSeed::Centre; frames.len()],
+        &SlabConfig::default(),
+    )
+}
+
 fn centre_pixel(spec: &SensorSpec, pose: &Pose) -> (f64, f64) {
     let c = pose.world_to_camera(&Vector3::zeros());
     spec.intrinsics.project([c.x, c.y, c.z]).expect("in front")
@@ -60,8 +78,6 @@ fn centre_pixel(spec: &SensorSpec, pose: &Pose) -> (f64, f64) {
 #[test]
 fn a_pose_turned_a_few_tenths_of_a_degree_is_brought_back_onto_the_screen() {
     let spec = SensorSpec::nimbus_3d();
-    let slab = phone_slab();
-    let rect = [-0.075, -0.035, 0.075, 0.035];
     let mut frames = Vec::new();
     let mut exact = Vec::new();
     let mut tracked = Vec::new();
@@ -81,15 +97,7 @@ fn a_pose_turned_a_few_tenths_of_a_degree_is_brought_back_onto_the_screen() {
         tracked.push(Pose::from_isometry(&iso));
         exact.push(pose);
     }
-    let (aligned, report) = align_to_outline(
-        &spec,
-        &frames,
-        &tracked,
-        &slab,
-        rect,
-        &[MaskSeed::Centre; 3],
-        &SlabConfig::default(),
-    );
+    let (aligned, report) = align_phone(&spec, &frames, &tracked);
     assert_eq!((report.aligned, report.skipped, report.cut), (3, 0, 0));
     // 0.3 degrees is about 1.5 pixels: the correction found that much.
     assert!(report.median_shift_px > 1.0, "{report:?}");
@@ -133,8 +141,6 @@ fn a_frame_without_an_outline_keeps_its_pose() {
 #[test]
 fn a_frame_whose_screen_a_bright_streak_cuts_keeps_its_pose() {
     let spec = SensorSpec::nimbus_3d();
-    let slab = phone_slab();
-    let rect = [-0.075, -0.035, 0.075, 0.035];
     let (mut frames, mut tracked, mut exact) = (Vec::new(), Vec::new(), Vec::new());
     for (k, x) in [-0.15, -0.05, 0.05, 0.15].into_iter().enumerate() {
         let pose = Pose::look_at(
@@ -153,15 +159,7 @@ fn a_frame_whose_screen_a_bright_streak_cuts_keeps_its_pose() {
         tracked.push(Pose::from_isometry(&iso));
         exact.push(pose);
     }
-    let (aligned, report) = align_to_outline(
-        &spec,
-        &frames,
-        &tracked,
-        &slab,
-        rect,
-        &[MaskSeed::Centre; 4],
-        &SlabConfig::default(),
-    );
+    let (aligned, report) = align_phone(&spec, &frames, &tracked);
     assert_eq!(
         (report.aligned, report.cut, report.skipped),
         (3, 1, 0),
@@ -185,14 +183,6 @@ fn a_frame_whose_screen_a_bright_streak_cuts_keeps_its_pose() {
     }
     // Without the streak, that frame is aligned too.
     frames[1] = frame(&spec, &exact[1]);
-    let (_, report) = align_to_outline(
-        &spec,
-        &frames,
-        &tracked,
-        &slab,
-        rect,
-        &[MaskSeed::Centre; 4],
-        &SlabConfig::default(),
-    );
+    let (_, report) = align_phone(&spec, &frames, &tracked);
     assert_eq!((report.aligned, report.cut), (4, 0), "{report:?}");
 }
