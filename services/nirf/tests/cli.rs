@@ -241,19 +241,10 @@ fn train_then_render_a_scan() {
         .expect("number");
     assert!(turned > 0.0 && turned < 20.0, "{report}");
     assert!(model.join("field.bpk").is_file() && model.join("field.json").is_file());
+    // The frame as a preview, and as numbers: P1 and P2 in counts where rays meet the slab,
+    // NaN elsewhere, at the level of the simulator's noise-free outputs, and which pixels see
+    // the screen.
     let png = dir.path().join("frame.png");
-    let out = nirf(&[
-        "render",
-        m,
-        "--frame",
-        "3",
-        "--out",
-        png.to_str().expect("utf-8"),
-    ]);
-    assert!(out.status.success(), "{}", text(&out));
-    assert_eq!(png_size(&png), (704, 572));
-    // The same frame as numbers: P1 and P2 in counts where rays meet the slab, NaN elsewhere,
-    // at the level of the simulator's noise-free outputs, and which pixels see the screen.
     let npy = dir.path().join("frame.npy");
     let out = nirf(&[
         "render",
@@ -266,6 +257,7 @@ fn train_then_render_a_scan() {
         npy.to_str().expect("utf-8"),
     ]);
     assert!(out.status.success(), "{}", text(&out));
+    assert_eq!(png_size(&png), (704, 572));
     let rendered = nirf_tof::bundle::npy::read(&std::fs::read(&npy).expect("npy"), "frame", "x")
         .expect("a valid npy");
     assert_eq!(rendered.shape, vec![286, 352, 3]);
