@@ -45,6 +45,8 @@ pub struct FitSettings {
     pub pose_lr: f64,
     /// Whether the field carries the specular lobe shared by the panel.
     pub specular_lobe: bool,
+    /// Steps between least-squares refits of the lobe ([`TrainConfig::lobe_refit_every`]).
+    pub lobe_refit_every: usize,
 }
 
 impl FitSettings {
@@ -63,6 +65,7 @@ impl FitSettings {
             refine_poses: true,
             pose_lr: PoseRefineConfig::default().learning_rate,
             specular_lobe: true,
+            lobe_refit_every: 50,
         }
     }
 }
@@ -90,6 +93,7 @@ impl FitSettings {
             learning_rate: self.lr,
             halve_every: self.halve_every,
             seed: self.seed,
+            lobe_refit_every: self.lobe_refit_every,
             // The field first learns what the frames see, then the poses follow its gradients.
             pose_refinement: self.refine_poses.then(|| PoseRefineConfig {
                 start: (self.iters / 4).min(PoseRefineConfig::default().start),

@@ -11,7 +11,11 @@
 //! same lobe over the whole panel, seen at each pixel's own slope, so the field carries one
 //! learnt lobe over the view direction's slopes (a 2-D grid, bilinear) and a per-cell
 //! specular strength: `L_r = L_mlp + softplus(strength) * softplus(lobe(slope))`. Every
-//! pixel of every frame samples the lobe, so it is learnt from the whole scan at once.
+//! pixel of every frame samples the lobe, so it is learnt from the whole scan at once: by a
+//! least-squares refit over every training ray every few steps
+//! ([`crate::training::Trainer::refit_lobe`]), since a batch reaches each of its cells too
+//! rarely for gradient steps to move it. Its bilinear weights follow the rays' slopes as
+//! tensors when poses are refined, so that the streaks pull the rotations.
 
 use burn::module::{Module, Param};
 use burn::nn::{Linear, LinearConfig};
@@ -57,19 +61,36 @@ pub struct LobeConfig {
 }
 
 impl LobeConfig {
-    /// The four cells around `slope` and their bilinear weights.
-    pub fn corners(&self, slope: [f32; 2]) -> [(usize, f32); 4] {
+    /// Width of a cell in slope.
+    pub fn step(&self) -> f64 {
+        2.0 * self.max_slope / (self.cells.max(2) - 1) as f64
+    }
+
+    /// Where `slope` falls on the grid: per axis the lower cell, the fraction towards the
+    /// next, and whether the slope is inside the grid (beyond it the lobe is its edge value
+    /// and does not change with the slope).
+    pub fn cell_of(&self, slope: [f32; 2]) -> ([usize; 2], [f32; 2], [bool; 2]) {
         let n = self.cells.max(2);
-        let step = 2.0 * self.max_slope / (n - 1) as f64;
+        let step = self.step();
         let mut base = [0usize; 2];
         let mut frac = [0f32; 2];
+        let mut inside = [false; 2];
         for a in 0..2 {
-            let g =
-                ((f64::from(slope[a]) + self.max_slope) / step).clamp(0.0, (n - 1) as f64 - 1e-6);
+            let raw = (f64::from(slope[a]) + self.max_slope) / step;
+            let g = raw.clamp(0.0, (n - 1) as f64 - 1e-6);
             let b = (g.floor() as usize).min(n - 2);
             base[a] = b;
             frac[a] = (g - b as f64) as f32;
+            inside[a] = raw == g;
         }
+        (base, frac, inside)
+    }
+
+    /// The four cells around `slope` and their bilinear weights, in the order (0, 0),
+    /// (1, 0), (0, 1), (1, 1) of the corners' offsets along x and y.
+    pub fn corners(&self, slope: [f32; 2]) -> [(usize, f32); 4] {
+        let n = self.cells.max(2);
+        let (base, frac, _) = self.cell_of(slope);
         let idx = |i: usize, j: usize| (base[0] + i) + n * (base[1] + j);
         [
             (idx(0, 0), (1.0 - frac[0]) * (1.0 - frac[1])),

@@ -118,6 +118,9 @@ pub struct RenderedRays {
     pub reflectance: Tensor<2>,
     /// Weight of the time-dependent part at the samples, `[rays, samples]`.
     pub blend: Tensor<2>,
+    /// With a lobe: how much P1 and P2 grow per unit of the lobe's value at each ray's
+    /// slope (the phasors are linear in it), `[rays]` each.
+    pub lobe_gain: Option<[Tensor<1>; 2]>,
 }
 
 /// Small corrections of the rays' poses (pose refinement), one per ray, as tensors that
@@ -310,26 +313,71 @@ pub fn render_shifted(
     let out = field.decode(features, dirs, codes, sampling.sigma_scale);
     let sigma = out.sigma.reshape([r, s]);
     let mut reflectance = out.reflectance.reshape([r, s]);
+    let mut specular_strength = None;
     if let (Some(lobe), Some(strength)) = (config.lobe, strength) {
         // The lobe at each ray's slope (one bilinear lookup per ray), times each sample's
-        // specular strength.
+        // specular strength. With a shift, the bilinear weights follow the shifted
+        // directions' slopes as tensors, so that the lobe's sharp streaks and spots, which
+        // move by a cell for a few tenths of a degree, pull the rotations too.
         let mut lobe_index = Vec::with_capacity(r * 4);
         let mut lobe_weight = Vec::with_capacity(r * 4);
+        let mut lobe_frac = Vec::with_capacity(if shifted { r * 2 } else { 0 });
+        let mut lobe_slope = Vec::with_capacity(if shifted { r * 2 } else { 0 });
+        let mut lobe_inside = Vec::with_capacity(if shifted { r * 2 } else { 0 });
+        let mut dz_sign = Vec::with_capacity(if shifted { r } else { 0 });
+        let inv_step = (1.0 / lobe.step()) as f32;
         for i in 0..r {
-            let slope =
-                FieldConfig::slopes([ray_dirs[3 * i], ray_dirs[3 * i + 1], ray_dirs[3 * i + 2]]);
+            let d = [ray_dirs[3 * i], ray_dirs[3 * i + 1], ray_dirs[3 * i + 2]];
+            let slope = FieldConfig::slopes(d);
             for (idx, w) in lobe.corners(slope) {
                 lobe_index.push(idx as i64);
                 lobe_weight.push(w);
             }
+            if shifted {
+                let (_, frac, inside) = lobe.cell_of(slope);
+                lobe_frac.extend_from_slice(&frac);
+                lobe_slope.extend_from_slice(&slope);
+                // Where |d_z| is under the slopes' floor of 0.05 the slope is held there.
+                let free = d[2].abs() > 0.05;
+                lobe_inside.extend(inside.map(|k| if k && free { inv_step } else { 0.0 }));
+                dz_sign.push(if d[2] < 0.0 { -1.0f32 } else { 1.0 });
+            }
         }
         let index = Tensor::<1, Int>::from_data(TensorData::new(lobe_index, [r * 4]), device);
-        let weight = Tensor::<2>::from_data(TensorData::new(lobe_weight, [r, 4]), device);
+        let weight = match shift {
+            None => Tensor::<2>::from_data(TensorData::new(lobe_weight, [r, 4]), device),
+            Some(sh) => {
+                let (_, dir) = shifted_rays(sh, rays, device);
+                let sign = Tensor::<2>::from_data(TensorData::new(dz_sign, [r, 1]), device);
+                let dz = (dir.clone().narrow(1, 2, 1) * sign).clamp_min(0.05);
+                let slope_t = dir.narrow(1, 0, 2).neg() / dz;
+                let host = Tensor::<2>::from_data(TensorData::new(lobe_slope, [r, 2]), device);
+                let per_cell = Tensor::<2>::from_data(TensorData::new(lobe_inside, [r, 2]), device);
+                let frac = Tensor::<2>::from_data(TensorData::new(lobe_frac, [r, 2]), device)
+                    + (slope_t - host) * per_cell;
+                let fx = frac.clone().narrow(1, 0, 1);
+                let fy = frac.narrow(1, 1, 1);
+                let (gx, gy) = (
+                    fx.clone().neg().add_scalar(1.0),
+                    fy.clone().neg().add_scalar(1.0),
+                );
+                Tensor::cat(
+                    vec![
+                        gx.clone() * gy.clone(),
+                        fx.clone() * gy,
+                        gx * fy.clone(),
+                        fx * fy,
+                    ],
+                    1,
+                )
+            }
+        };
         let at_ray = (activation::softplus(field.lobe.val().select(0, index).reshape([r, 4]), 1.0)
             * weight)
             .sum_dim(1);
-        let specular = activation::softplus(strength.reshape([r, s]), 1.0) * at_ray;
-        reflectance = reflectance + specular;
+        let per_sample = activation::softplus(strength.reshape([r, s]), 1.0);
+        reflectance = reflectance + per_sample.clone() * at_ray;
+        specular_strength = Some(per_sample);
     }
     let blend = out.blend.reshape([r, s]);
 
@@ -353,11 +401,26 @@ pub fn render_shifted(
     let cos = Tensor::<2>::from_data(TensorData::new(cos, [r, s]), device);
     let sin = Tensor::<2>::from_data(TensorData::new(sin, [r, s]), device);
     let scale = field.log_scale.val().exp().reshape([1, 1]);
-    let weight =
-        transmittance.clone().powf_scalar(2.0) * alpha * reflectance.clone() * inv_t2 * scale;
+    let weight = transmittance.clone().powf_scalar(2.0)
+        * alpha.clone()
+        * reflectance.clone()
+        * inv_t2.clone()
+        * scale.clone();
+    let lobe_gain = specular_strength.map(|strength| {
+        let w = transmittance.clone().powf_scalar(2.0)
+            * alpha.clone()
+            * strength
+            * inv_t2.clone()
+            * scale.clone();
+        [
+            (w.clone() * cos.clone()).sum_dim(1).reshape([r]),
+            (w * sin.clone()).sum_dim(1).reshape([r]),
+        ]
+    });
     let p1 = (weight.clone() * cos).sum_dim(1).reshape([r]);
     let p2 = (weight * sin).sum_dim(1).reshape([r]);
     RenderedRays {
+        lobe_gain,
         p1,
         p2,
         t: t_tensor,
@@ -366,6 +429,20 @@ pub fn render_shifted(
         reflectance,
         blend,
     }
+}
+
+/// The rays moved by `shift`, as tensors that carry its gradient: origins and directions,
+/// `[rays, 3]` each (the direction turned to first order, `d + w x d`).
+fn shifted_rays(shift: &RayShift, rays: &RayBatch, device: &Device) -> (Tensor<2>, Tensor<2>) {
+    let r = rays.len();
+    let o = Tensor::<2>::from_data(TensorData::new(rays.origins.clone(), [r, 3]), device);
+    let d = Tensor::<2>::from_data(TensorData::new(rays.dirs.clone(), [r, 3]), device);
+    // w x d, with the columns rolled: (w_y d_z - w_z d_y, w_z d_x - w_x d_z, w_x d_y - w_y d_x).
+    let roll = |k: [i64; 3]| Tensor::<1, Int>::from_data(TensorData::new(k.to_vec(), [3]), device);
+    let w = shift.rotation.clone();
+    let cross = w.clone().select(1, roll([1, 2, 0])) * d.clone().select(1, roll([2, 0, 1]))
+        - w.select(1, roll([2, 0, 1])) * d.clone().select(1, roll([1, 2, 0]));
+    (o + shift.translation.clone(), d + cross)
 }
 
 /// The trilinear corner weights of shifted samples, `[rays * samples, 8, 1]`, as tensors
@@ -384,15 +461,9 @@ fn shifted_corner_weights(
 ) -> Tensor<3> {
     let n = r * s;
     let (fracs, positions, inv_cell) = host;
-    let o = Tensor::<2>::from_data(TensorData::new(rays.origins.clone(), [r, 3]), device);
-    let d = Tensor::<2>::from_data(TensorData::new(rays.dirs.clone(), [r, 3]), device);
-    // w x d, with the columns rolled: (w_y d_z - w_z d_y, w_z d_x - w_x d_z, w_x d_y - w_y d_x).
-    let roll = |k: [i64; 3]| Tensor::<1, Int>::from_data(TensorData::new(k.to_vec(), [3]), device);
-    let w = shift.rotation.clone();
-    let cross = w.clone().select(1, roll([1, 2, 0])) * d.clone().select(1, roll([2, 0, 1]))
-        - w.select(1, roll([2, 0, 1])) * d.clone().select(1, roll([1, 2, 0]));
-    let origin = (o + shift.translation.clone()).reshape([r, 1, 3]);
-    let dir = (d + cross).reshape([r, 1, 3]);
+    let (origin, dir) = shifted_rays(shift, rays, device);
+    let origin = origin.reshape([r, 1, 3]);
+    let dir = dir.reshape([r, 1, 3]);
     let t = Tensor::<3>::from_data(TensorData::new(t.to_vec(), [r, s, 1]), device);
     let p = (origin + t * dir).reshape([n, 3]);
     let p_host = Tensor::<2>::from_data(TensorData::new(positions, [n, 3]), device);

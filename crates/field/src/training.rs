@@ -46,6 +46,10 @@ pub struct TrainConfig {
     /// Per-frame pose corrections trained with the field (rays' `frame` is their pose's
     /// row); `None` keeps the poses as given.
     pub pose_refinement: Option<PoseRefineConfig>,
+    /// Every this many steps the shared lobe is set to its least-squares fit of what the
+    /// rest of the field leaves unexplained over every training ray
+    /// ([`Trainer::refit_lobe`]); 0: the lobe learns by gradient steps alone.
+    pub lobe_refit_every: usize,
 }
 
 impl Default for TrainConfig {
@@ -59,6 +63,7 @@ impl Default for TrainConfig {
             blend_penalty: 0.01,
             relative_floor: Some(0.3),
             pose_refinement: None,
+            lobe_refit_every: 0,
         }
     }
 }
@@ -83,6 +88,32 @@ pub struct StepTimes {
     pub backward_s: f64,
     /// The optimiser steps (field and poses), seconds.
     pub optimiser_s: f64,
+    /// The lobe's least-squares refits, seconds.
+    pub lobe_refit_s: f64,
+}
+
+/// Rays rendered at once by a lobe refit.
+const REFIT_CHUNK_RAYS: usize = 8192;
+
+/// A lobe cell's refit is shrunk towards its present value as if this many rays, of the
+/// cell's own mean weight, said it was right: a cell seen by one or two rays would otherwise
+/// copy their noise. (Its own weight, not the scan's: the relative loss weighs a streak's
+/// rays a hundred times less than the plain panel's, and a prior in the plain panel's weight
+/// would hold the streaks down.)
+const REFIT_PRIOR_RAYS: f64 = 2.0;
+
+/// The smallest lobe value a refit leaves (softplus of the raw value is positive).
+const REFIT_MIN_VALUE: f64 = 1e-4;
+
+/// What a lobe refit did.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize)]
+pub struct LobeRefit {
+    /// Rays it weighed: those whose slopes fall inside the lobe's grid.
+    pub rays: usize,
+    /// Lobe cells that at least one ray reached.
+    pub cells_seen: usize,
+    /// The largest lobe value after it.
+    pub max_value: f64,
 }
 
 /// A field being trained.
@@ -224,12 +255,137 @@ impl Trainer {
         }
         self.iteration += 1;
         let value = data.into_scalar::<f32>();
+        let every = self.config.lobe_refit_every;
+        if every > 0
+            && self.iteration.is_multiple_of(every)
+            && self.iteration < self.config.iterations
+        {
+            let t0 = std::time::Instant::now();
+            self.refit_lobe(set);
+            self.times.lobe_refit_s += t0.elapsed().as_secs_f64();
+        }
         let done = std::time::Instant::now();
         self.times.batch_s += (batched - start).as_secs_f64();
         self.times.forward_s += (forward - batched).as_secs_f64();
         self.times.backward_s += (backward - forward).as_secs_f64();
         self.times.optimiser_s += (done - backward).as_secs_f64();
         value
+    }
+
+    /// Sets the shared lobe to its least-squares fit over the rays of `set` whose slopes
+    /// fall inside its grid, the rest of the field held as it is; `None` without a lobe.
+    ///
+    /// The phasors are linear in the lobe's value at a ray's slope: `P = P_rest + g v`, with
+    /// `g` the ray's lobe gain ([`crate::render::RenderedRays::lobe_gain`]). Each cell `c`
+    /// moves by `s_c sum_i w_i b_ic g_i . r_i / sum_i w_i b_ic |g_i|^2`, over the rays `i`
+    /// with bilinear weight `b_ic` on it, their residuals `r_i = y_i - P_i` and the data
+    /// loss's weights `w_i`, shrunk by `s_c = n_c / (n_c + k)` where `n_c = sum_i b_ic` and
+    /// `k` is [`REFIT_PRIOR_RAYS`]. Gradient steps cannot do this: a lobe cell is reached by a few rays of a
+    /// batch, and Adam's epsilon swallows gradients that small.
+    pub fn refit_lobe(&mut self, set: &TrainingSet) -> Option<LobeRefit> {
+        let lobe = self.field_config.lobe?;
+        let field = self.field.valid();
+        let device = field.lobe.val().device();
+        let offsets = self.poses.as_ref().map(|(o, _)| o.valid());
+        let refining = self
+            .config
+            .pose_refinement
+            .is_some_and(|p| self.iteration >= p.start);
+        let cells = lobe.cells.max(2).pow(2);
+        let (mut num, mut den, mut reach) =
+            (vec![0f64; cells], vec![0f64; cells], vec![0f64; cells]);
+        let host = |t: Tensor<1>| t.into_data().try_to_vec::<f32>().unwrap_or_default();
+        // Only rays whose slopes fall inside the lobe's grid: beyond it the lobe is its edge
+        // value, which a sweep's far-off views would otherwise all pile into.
+        let limit = (lobe.max_slope - lobe.step()) as f32;
+        let inside: Vec<usize> = (0..set.rays.len())
+            .filter(|&i| {
+                let d = &set.rays.dirs[3 * i..3 * i + 3];
+                let [ax, ay] = FieldConfig::slopes([d[0], d[1], d[2]]);
+                ax.abs() < limit && ay.abs() < limit
+            })
+            .collect();
+        let n = inside.len();
+        for chunk in inside.chunks(REFIT_CHUNK_RAYS) {
+            let idx = chunk.to_vec();
+            let rays = set.rays.select(&idx);
+            let shift = match (&offsets, refining) {
+                (Some(o), true) => Some(o.shift(&rays.frame, true, &device)),
+                _ => None,
+            };
+            let out = render_shifted(
+                &field,
+                &self.field_config,
+                &self.grid,
+                &self.sampling,
+                &rays,
+                shift.as_ref(),
+                None,
+                &device,
+            );
+            let [g1, g2] = out.lobe_gain?;
+            let (p1, p2, g1, g2) = (host(out.p1), host(out.p2), host(g1), host(g2));
+            // The directions the lobe was looked up at: shifted where refinement runs.
+            let turns = shift.map(|sh| host(sh.rotation.reshape([3 * idx.len()])));
+            for (k, &i) in idx.iter().enumerate() {
+                let (y1, y2) = (f64::from(set.p1[i]), f64::from(set.p2[i]));
+                let w = self
+                    .config
+                    .relative_floor
+                    .map_or(1.0, |f| 1.0 / (y1 * y1 + y2 * y2 + f * f));
+                let (g1, g2) = (f64::from(g1[k]), f64::from(g2[k]));
+                let gr = g1 * (y1 - f64::from(p1[k])) + g2 * (y2 - f64::from(p2[k]));
+                let gg = g1 * g1 + g2 * g2;
+                let mut d = [rays.dirs[3 * k], rays.dirs[3 * k + 1], rays.dirs[3 * k + 2]];
+                if let Some(turns) = &turns {
+                    let wv = &turns[3 * k..3 * k + 3];
+                    let cross = [
+                        wv[1] * d[2] - wv[2] * d[1],
+                        wv[2] * d[0] - wv[0] * d[2],
+                        wv[0] * d[1] - wv[1] * d[0],
+                    ];
+                    d = [d[0] + cross[0], d[1] + cross[1], d[2] + cross[2]];
+                }
+                for (c, b) in lobe.corners(FieldConfig::slopes(d)) {
+                    let b = f64::from(b);
+                    num[c] += w * b * gr;
+                    den[c] += w * b * gg;
+                    reach[c] += b;
+                }
+            }
+        }
+        let cells_seen = (0..cells)
+            .filter(|&c| reach[c] > 0.0 && den[c] > 0.0)
+            .count();
+        let raw = host(field.lobe.val().reshape([cells]));
+        let softplus = |x: f64| if x > 20.0 { x } else { x.exp().ln_1p() };
+        let inverse = |v: f64| if v > 20.0 { v } else { v.exp_m1().ln() };
+        let mut max_value = 0f64;
+        let updated: Vec<f32> = raw
+            .iter()
+            .enumerate()
+            .map(|(c, &x)| {
+                let v = softplus(f64::from(x));
+                let v = if reach[c] > 0.0 && den[c] > 0.0 {
+                    let shrink = reach[c] / (reach[c] + REFIT_PRIOR_RAYS);
+                    (v + shrink * num[c] / den[c]).max(REFIT_MIN_VALUE)
+                } else {
+                    v
+                };
+                max_value = max_value.max(v);
+                inverse(v) as f32
+            })
+            .collect();
+        let train_device = self.device.clone();
+        self.field.lobe = self.field.lobe.clone().map(|_| {
+            Tensor::<2>::from_data(TensorData::new(updated, [cells, 1]), &train_device)
+                .require_grad()
+        });
+        Some(LobeRefit {
+            rays: n,
+            cells_seen,
+            max_value,
+        })
     }
 
     /// Where the steps' time went so far.

@@ -165,6 +165,7 @@ fn trainer(frames: usize, pose_refinement: Option<PoseRefineConfig>) -> Trainer 
         blend_penalty: 0.01,
         relative_floor: None,
         pose_refinement,
+        lobe_refit_every: 0,
     };
     Trainer::new(cfg, grid, sampling, config, Device::flex().autodiff())
 }

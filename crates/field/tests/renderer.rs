@@ -243,6 +243,7 @@ fn a_short_training_converges_predicts_an_unseen_view_and_finds_the_plane() {
         blend_penalty: 0.01,
         relative_floor: None,
         pose_refinement: None,
+        lobe_refit_every: 0,
     };
     let mut trainer = Trainer::new(cfg.clone(), grid, sampling, train, device.clone());
     let first: f32 = (0..5).map(|_| trainer.step(&set)).sum::<f32>() / 5.0;

@@ -65,6 +65,7 @@ fn train(iterations: usize) -> Trained {
         blend_penalty: 0.01,
         relative_floor: Some(0.3),
         pose_refinement: None,
+        lobe_refit_every: 0,
     };
     let mut trainer = Trainer::new(
         layout.field.clone(),

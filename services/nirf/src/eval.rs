@@ -15,7 +15,7 @@ use nirf_detect::{DetectConfig, Stages, TrainedField, detect};
 use nirf_field::device::inference_device;
 use nirf_tof::truth::{Detections, Truth};
 use nirf_tof::{Bundle, SimulationConfig, Simulator};
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 use crate::detect::{baseline_detections, read_scan};
 use crate::train::{FitSettings, fit};
@@ -70,12 +70,113 @@ pub struct EvalArgs {
     /// Compute device for the fields: flex (CPU), cuda, wgpu.
     #[arg(long, default_value = "flex")]
     device: String,
+    /// Run only share K of N of the scans (`K/N`, K from 0): scan i of the plan (rows in
+    /// order, then seeds) is this run's when i mod N = K. Shards writing into one `--out`
+    /// (a shared volume, one Kubernetes Indexed Job pod each) fill in one table.
+    #[arg(long, value_name = "K/N")]
+    shard: Option<String>,
+    /// Skip the scans whose records are already under `--out` (from an interrupted run or
+    /// another shard) and run only the missing ones.
+    #[arg(long)]
+    resume: bool,
+    /// Run nothing: build the table from the records under `--out` (shards' `scans/`
+    /// directories copied together).
+    #[arg(long, conflicts_with_all = ["shard", "resume"])]
+    merge: bool,
+}
+
+/// What a scan's record was produced with: records are merged into one table only when
+/// this is the same.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+struct RunSettings {
+    /// The `nirf` version that ran it.
+    version: String,
+    quick: bool,
+    frames: usize,
+    iters: usize,
+    /// NIRF's stages on rows other than the ablation's.
+    stages: String,
+    exact_poses: bool,
+}
+
+impl RunSettings {
+    /// The first setting in which `self` and `other` differ, as `name: a, b`.
+    fn difference(&self, other: &RunSettings) -> Option<String> {
+        let pairs = [
+            ("version", self.version.clone(), other.version.clone()),
+            ("quick", self.quick.to_string(), other.quick.to_string()),
+            ("frames", self.frames.to_string(), other.frames.to_string()),
+            ("iters", self.iters.to_string(), other.iters.to_string()),
+            ("stages", self.stages.clone(), other.stages.clone()),
+            (
+                "exact poses",
+                self.exact_poses.to_string(),
+                other.exact_poses.to_string(),
+            ),
+        ];
+        pairs
+            .into_iter()
+            .find(|(_, a, b)| a != b)
+            .map(|(name, a, b)| format!("{name} {a}, this run's {b}"))
+    }
+}
+
+/// Share `index` of `count` of a plan.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+struct Shard {
+    index: usize,
+    count: usize,
+}
+
+impl Shard {
+    /// Parses `K/N` with `K < N`.
+    fn parse(text: &str) -> anyhow::Result<Shard> {
+        let bad = || anyhow::anyhow!("--shard {text:?}: expected K/N with 0 <= K < N, such as 0/4");
+        let (k, n) = text.split_once('/').ok_or_else(bad)?;
+        let index: usize = k.trim().parse().map_err(|_| bad())?;
+        let count: usize = n.trim().parse().map_err(|_| bad())?;
+        if count == 0 || index >= count {
+            return Err(bad());
+        }
+        Ok(Shard { index, count })
+    }
+
+    /// Whether plan entry `i` is this shard's.
+    fn owns(self, i: usize) -> bool {
+        i % self.count == self.index
+    }
+}
+
+/// A stored record, as read back for resuming and merging.
+#[derive(Debug, Deserialize)]
+struct StoredRecord {
+    outcome: ScanOutcome,
+    run: RunSettings,
+}
+
+/// Reads the record at `path` if there is one, refusing one from a run with other settings.
+fn stored_record(path: &Path, run: &RunSettings) -> anyhow::Result<Option<ScanOutcome>> {
+    let bytes = match std::fs::read(path) {
+        Ok(b) => b,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(None),
+        Err(e) => return Err(e).with_context(|| format!("reading {}", path.display())),
+    };
+    let record: StoredRecord = serde_json::from_slice(&bytes)
+        .with_context(|| format!("{}: not a scan record of nirf eval", path.display()))?;
+    if let Some(diff) = record.run.difference(run) {
+        bail!(
+            "{} was written with other settings ({diff}): use another --out, or the same settings",
+            path.display()
+        );
+    }
+    Ok(Some(record.outcome))
 }
 
 /// One scan's record, written as `scans/<row>-<seed>-<method>.json`.
 #[derive(Debug, Serialize)]
 struct ScanRecord<'a> {
     outcome: &'a ScanOutcome,
+    run: &'a RunSettings,
     detections: &'a Detections,
     /// The fine stage's verdict on each suspicious cell, labelled with its distance to the
     /// nearest true camera (empty without the fine stage).
@@ -175,85 +276,154 @@ pub fn run(args: EvalArgs) -> anyhow::Result<()> {
             c
         })
         .collect();
+    let shard = match &args.shard {
+        Some(text) => Shard::parse(text)?,
+        None => Shard { index: 0, count: 1 },
+    };
+    let run_settings = RunSettings {
+        version: env!("CARGO_PKG_VERSION").into(),
+        quick: args.quick,
+        frames,
+        iters,
+        stages: args.stages.clone(),
+        exact_poses: args.exact_poses,
+    };
     let scans_dir = args.out.join("scans");
     std::fs::create_dir_all(&scans_dir)
         .with_context(|| format!("creating {}", scans_dir.display()))?;
-    let work = tempfile::tempdir().context("creating a scratch directory")?;
-    let total = (rows.len() * scans * methods.len()) as u64;
-    let bar = crate::progress::bar(total, "eval", "scans");
-    let mut outcomes = Vec::new();
-    for row in &rows {
-        for k in 0..scans {
-            let seed = args.seed + k as u64;
-            let name = format!("{}-{}-{seed}", row.group.name(), slug(&row.name));
-            bar.set_message(name.clone());
-            let bundle_dir = work.path().join(&name);
-            let truth_path = work.path().join(format!("{name}.truth.json"));
-            let sim = Simulator::new(SimulationConfig {
-                scene: row.scene.clone(),
-                seed,
-                frames,
-                write_noise_free: false,
-                scan_id: Some(name.clone()),
-                tracking: if args.exact_poses {
-                    crate::simulate::exact_tracking()
-                } else {
-                    nirf_tof::trajectory::TrackingNoise::default()
-                },
-                ..SimulationConfig::default()
-            });
-            sim.write(&bundle_dir, Some(&truth_path), &|| {})
-                .with_context(|| format!("simulating {name}"))?;
-            let bundle = Bundle::open(&bundle_dir)
-                .with_context(|| format!("opening {}", bundle_dir.display()))?;
-            for &method in &methods {
-                let t0 = Instant::now();
-                // A scan the detector cannot handle (no screen found, say) raises nothing; the
-                // suite records why and goes on.
-                let (detections, mut fine, error) = match run_method(
-                    method,
+    // The plan: every row's scans in order, each with its methods' record paths. Records
+    // already there are read first, so that one from other settings stops the run before
+    // anything is computed.
+    let plan: Vec<(&Condition, u64, String)> = rows
+        .iter()
+        .flat_map(|row| {
+            (0..scans).map(move |k| {
+                let seed = args.seed + k as u64;
+                (
                     row,
-                    &bundle,
-                    &settings,
-                    &args.device,
-                ) {
-                    Ok((d, fine)) => (d, fine, None),
-                    Err(e) => {
-                        tracing::warn!(scan = %name, method = method.name(), error = format!("{e:#}"), "detection failed");
-                        (no_detections(), Vec::new(), Some(format!("{e:#}")))
-                    }
-                };
-                let seconds = t0.elapsed().as_secs_f64();
-                // Scoring reads the truth only now, after detection has finished.
-                let truth = Truth::read(&truth_path)
-                    .with_context(|| format!("reading {}", truth_path.display()))?;
-                for cell in &mut fine {
-                    cell.label(&truth);
-                }
-                let outcome = ScanOutcome {
-                    group: row.group,
-                    condition: row.name.clone(),
                     seed,
-                    method,
-                    score: score_scan(&detections, &truth),
-                    seconds,
-                    error,
-                };
-                tracing::info!(scan = %name, method = method.name(), matched = outcome.score.matched, cameras = outcome.score.cameras, false_positives = outcome.score.false_positives, seconds, "scored");
-                write_json(
-                    &scans_dir.join(format!("{name}-{}.json", method.name())),
-                    &ScanRecord {
-                        outcome: &outcome,
-                        detections: &detections,
-                        fine: &fine,
-                    },
-                )?;
-                outcomes.push(outcome);
-                bar.inc(1);
+                    format!("{}-{}-{seed}", row.group.name(), slug(&row.name)),
+                )
+            })
+        })
+        .collect();
+    let record_path =
+        |name: &str, method: Method| scans_dir.join(format!("{name}-{}.json", method.name()));
+    let mut found: Vec<Vec<Option<ScanOutcome>>> = Vec::with_capacity(plan.len());
+    for (_, _, name) in &plan {
+        found.push(
+            methods
+                .iter()
+                .map(|&m| stored_record(&record_path(name, m), &run_settings))
+                .collect::<anyhow::Result<_>>()?,
+        );
+    }
+    let to_run: Vec<(usize, Method)> = if args.merge {
+        Vec::new()
+    } else {
+        plan.iter()
+            .enumerate()
+            .filter(|(i, _)| shard.owns(*i))
+            .flat_map(|(i, _)| methods.iter().enumerate().map(move |(j, &m)| (i, j, m)))
+            .filter(|&(i, j, _)| !(args.resume && found[i][j].is_some()))
+            .map(|(i, _, m)| (i, m))
+            .collect()
+    };
+    let work = tempfile::tempdir().context("creating a scratch directory")?;
+    let bar = crate::progress::bar(to_run.len() as u64, "eval", "scans");
+    let mut ran = 0usize;
+    for (i, (row, seed, name)) in plan.iter().enumerate() {
+        let mine: Vec<Method> = to_run
+            .iter()
+            .filter(|(k, _)| *k == i)
+            .map(|(_, m)| *m)
+            .collect();
+        if mine.is_empty() {
+            continue;
+        }
+        let seed = *seed;
+        bar.set_message(name.clone());
+        let bundle_dir = work.path().join(name);
+        let truth_path = work.path().join(format!("{name}.truth.json"));
+        let sim = Simulator::new(SimulationConfig {
+            scene: row.scene.clone(),
+            seed,
+            frames,
+            write_noise_free: false,
+            scan_id: Some(name.clone()),
+            tracking: if args.exact_poses {
+                crate::simulate::exact_tracking()
+            } else {
+                nirf_tof::trajectory::TrackingNoise::default()
+            },
+            ..SimulationConfig::default()
+        });
+        sim.write(&bundle_dir, Some(&truth_path), &|| {})
+            .with_context(|| format!("simulating {name}"))?;
+        let bundle = Bundle::open(&bundle_dir)
+            .with_context(|| format!("opening {}", bundle_dir.display()))?;
+        for method in mine {
+            let t0 = Instant::now();
+            // A scan the detector cannot handle (no screen found, say) raises nothing; the
+            // suite records why and goes on.
+            let (detections, mut fine, error) = match run_method(
+                method,
+                row,
+                &bundle,
+                &settings,
+                &args.device,
+            ) {
+                Ok((d, fine)) => (d, fine, None),
+                Err(e) => {
+                    tracing::warn!(scan = %name, method = method.name(), error = format!("{e:#}"), "detection failed");
+                    (no_detections(), Vec::new(), Some(format!("{e:#}")))
+                }
+            };
+            let seconds = t0.elapsed().as_secs_f64();
+            // Scoring reads the truth only now, after detection has finished.
+            let truth = Truth::read(&truth_path)
+                .with_context(|| format!("reading {}", truth_path.display()))?;
+            for cell in &mut fine {
+                cell.label(&truth);
             }
-            std::fs::remove_dir_all(&bundle_dir).ok();
+            let outcome = ScanOutcome {
+                group: row.group,
+                condition: row.name.clone(),
+                seed,
+                method,
+                score: score_scan(&detections, &truth),
+                seconds,
+                error,
+            };
+            tracing::info!(scan = %name, method = method.name(), matched = outcome.score.matched, cameras = outcome.score.cameras, false_positives = outcome.score.false_positives, seconds, "scored");
+            write_json(
+                &record_path(name, method),
+                &ScanRecord {
+                    outcome: &outcome,
+                    run: &run_settings,
+                    detections: &detections,
+                    fine: &fine,
+                },
+            )?;
+            let j = methods.iter().position(|&m| m == method).unwrap_or(0);
+            found[i][j] = Some(outcome);
+            ran += 1;
+            bar.inc(1);
+        }
+        std::fs::remove_dir_all(&bundle_dir).ok();
+    }
+    // The table holds every record of the plan there is: this run's, an earlier run's and
+    // other shards' (records written by a shard since this run began are read now).
+    for (i, (_, _, name)) in plan.iter().enumerate() {
+        for (j, &m) in methods.iter().enumerate() {
+            if found[i][j].is_none() {
+                found[i][j] = stored_record(&record_path(name, m), &run_settings)?;
+            }
         }
     }
+    let planned = plan.len() * methods.len();
+    let outcomes: Vec<ScanOutcome> = found.into_iter().flatten().flatten().collect();
+    let missing = planned - outcomes.len();
     bar.finish_and_clear();
     let summary = summarise(&outcomes);
     let table = table_markdown(&summary);
@@ -261,12 +431,18 @@ pub fn run(args: EvalArgs) -> anyhow::Result<()> {
     std::fs::write(
         &table_path,
         format!(
-            "# nirf eval{}\n\n{scans} scans per row, {frames} frames, {iters} training steps, NIRF stages {}, {} poses, seeds from {}; {:.0} s.\n\n{table}",
+            "# nirf eval{}\n\n{scans} scans per row, {frames} frames, {iters} training steps, NIRF stages {}, {} poses, seeds from {}; {} of {planned} records ({ran} run by this process in {:.0} s){}.\n\n{table}",
             if args.quick { " --quick" } else { "" },
             args.stages,
             if args.exact_poses { "exact" } else { "tracked" },
             args.seed,
-            start.elapsed().as_secs_f64()
+            outcomes.len(),
+            start.elapsed().as_secs_f64(),
+            if missing > 0 {
+                format!("; **incomplete: {missing} records missing** (other shards, or an interrupted run: `--resume`)")
+            } else {
+                String::new()
+            }
         ),
     )
     .with_context(|| format!("writing {}", table_path.display()))?;
@@ -283,9 +459,10 @@ pub fn run(args: EvalArgs) -> anyhow::Result<()> {
     println!("{table}");
     println!("charts: {}", charts.join(", "));
     println!(
-        "{} scans in {:.0} s; table in {}",
-        outcomes.len(),
+        "{ran} scans run in {:.0} s; {} of {planned} records in the table{}; table in {}",
         start.elapsed().as_secs_f64(),
+        outcomes.len(),
+        if missing > 0 { " (incomplete)" } else { "" },
         table_path.display()
     );
     Ok(())

@@ -61,6 +61,10 @@ pub struct TrainArgs {
     /// Leave out the specular lobe shared by the panel (reflectance from the MLPs alone).
     #[arg(long)]
     no_lobe: bool,
+    /// Refit the lobe to every training ray by least squares every this many steps (0:
+    /// never; it then learns by gradient steps alone).
+    #[arg(long, default_value_t = nirf_field::fit::FitSettings::with_iters(1).lobe_refit_every)]
+    lobe_refit_every: usize,
     /// The truth file, read only for the report (default: <bundle>.truth.json if present).
     #[arg(long)]
     truth: Option<PathBuf>,
@@ -167,6 +171,7 @@ pub fn run_train(args: TrainArgs) -> anyhow::Result<()> {
                 refine_poses: !args.no_pose_refinement,
                 pose_lr: args.pose_lr,
                 specular_lobe: !args.no_lobe,
+                lobe_refit_every: args.lobe_refit_every,
             },
             progress: true,
         },

@@ -458,6 +458,106 @@ fn eval_quick_writes_a_table_and_one_record_per_scan() {
 }
 
 #[test]
+fn eval_shards_fill_one_table_and_a_resumed_run_runs_only_what_is_missing() {
+    let dir = tempfile::tempdir().expect("tmp");
+    let out_dir = dir.path().join("eval");
+    let o = out_dir.to_str().expect("utf-8");
+    let eval = |extra: &[&str]| {
+        let base = [
+            "eval",
+            "--quick",
+            "--group",
+            "no-camera",
+            "--method",
+            "combined-filter",
+            "--scans",
+            "1",
+            "--out",
+            o,
+        ];
+        nirf(&[&base[..], extra].concat())
+    };
+    let records = || {
+        let mut names: Vec<String> = std::fs::read_dir(out_dir.join("scans"))
+            .expect("scans")
+            .map(|e| e.expect("entry").file_name().to_string_lossy().into_owned())
+            .collect();
+        names.sort();
+        names
+    };
+    let table = || std::fs::read_to_string(out_dir.join("table.md")).expect("table");
+    let presets = ["axon20", "axon30", "axon40", "mix4", "fold4", "tv65"];
+    // Shard 0 of 2 takes plan entries 0, 2 and 4; its table says what is missing.
+    let out = eval(&["--frames", "12", "--shard", "0/2"]);
+    assert!(out.status.success(), "{}", text(&out));
+    let first = records();
+    assert_eq!(first.len(), 3, "{first:?}");
+    for preset in ["axon20", "axon40", "fold4"] {
+        assert!(first.iter().any(|n| n.contains(preset)), "{first:?}");
+    }
+    assert!(table().contains("3 of 6 records"), "{}", table());
+    assert!(
+        table().contains("incomplete: 3 records missing"),
+        "{}",
+        table()
+    );
+    assert!(!table().contains("axon30 no camera"), "{}", table());
+    // Shard 1 of 2 runs the other three and its table holds all six.
+    let out = eval(&["--frames", "12", "--shard", "1/2"]);
+    assert!(out.status.success(), "{}", text(&out));
+    assert!(text(&out).contains("3 scans run"), "{}", text(&out));
+    assert_eq!(records().len(), 6);
+    assert!(table().contains("6 of 6 records"), "{}", table());
+    assert!(!table().contains("incomplete"), "{}", table());
+    for preset in presets {
+        assert!(
+            table().contains(&format!("| no-camera | {preset} no camera | 1 |")),
+            "{}",
+            table()
+        );
+    }
+    // Resuming a complete run runs nothing and leaves the records as they were.
+    let before =
+        std::fs::read(out_dir.join("scans/no-camera-mix4-no-camera-1000-combined-filter.json"))
+            .expect("a record");
+    let out = eval(&["--frames", "12", "--resume"]);
+    assert!(out.status.success(), "{}", text(&out));
+    assert!(text(&out).contains("0 scans run"), "{}", text(&out));
+    assert_eq!(
+        std::fs::read(out_dir.join("scans/no-camera-mix4-no-camera-1000-combined-filter.json"))
+            .expect("a record"),
+        before
+    );
+    // A lost record is run again by a resumed run, and only it.
+    std::fs::remove_file(out_dir.join("scans/no-camera-mix4-no-camera-1000-combined-filter.json"))
+        .expect("remove");
+    let out = eval(&["--frames", "12", "--resume"]);
+    assert!(out.status.success(), "{}", text(&out));
+    assert!(text(&out).contains("1 scans run"), "{}", text(&out));
+    assert_eq!(records().len(), 6);
+    // Merging builds the same table from the records alone.
+    std::fs::remove_file(out_dir.join("table.md")).expect("remove");
+    let out = eval(&["--frames", "12", "--merge"]);
+    assert!(out.status.success(), "{}", text(&out));
+    assert!(text(&out).contains("0 scans run"), "{}", text(&out));
+    assert!(table().contains("6 of 6 records"), "{}", table());
+    // Records from other settings are not mixed in: the run stops before computing anything.
+    let out = eval(&["--frames", "13", "--resume"]);
+    assert!(!out.status.success());
+    assert!(
+        text(&out).contains("other settings (frames 12, this run's 13)"),
+        "{}",
+        text(&out)
+    );
+    assert_eq!(records().len(), 6);
+    for bad in ["2/2", "1", "a/3", "0/0"] {
+        let out = eval(&["--frames", "12", "--shard", bad]);
+        assert!(!out.status.success(), "--shard {bad}");
+        assert!(text(&out).contains("expected K/N"), "{}", text(&out));
+    }
+}
+
+#[test]
 fn exact_poses_are_the_truths_poses_and_tracked_ones_are_not() {
     let dir = tempfile::tempdir().expect("tmp");
     let poses_of = |name: &str, extra: &[&str]| {
