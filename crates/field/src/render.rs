@@ -203,15 +203,12 @@ pub fn render_shifted(
             let mut d = rays.dirs.clone();
             if w.len() == 3 * r && tr.len() == 3 * r {
                 for i in 0..r {
-                    let (wi, di) = (&w[3 * i..3 * i + 3], &rays.dirs[3 * i..3 * i + 3]);
-                    let cross = [
-                        wi[1] * di[2] - wi[2] * di[1],
-                        wi[2] * di[0] - wi[0] * di[2],
-                        wi[0] * di[1] - wi[1] * di[0],
-                    ];
+                    let wi = [w[3 * i], w[3 * i + 1], w[3 * i + 2]];
+                    let di = [rays.dirs[3 * i], rays.dirs[3 * i + 1], rays.dirs[3 * i + 2]];
+                    let turned = turned(wi, di);
                     for a in 0..3 {
                         o[3 * i + a] += tr[3 * i + a];
-                        d[3 * i + a] += cross[a];
+                        d[3 * i + a] = turned[a];
                     }
                 }
             }
@@ -264,10 +261,12 @@ pub fn render_shifted(
             }
         }
     }
-    let weight = match shift {
+    // The shifted rays as tensors, for the grid's and the lobe's weights.
+    let moved = shift.map(|sh| shifted_rays(sh, rays, device));
+    let weight = match &moved {
         None => Tensor::<3>::from_data(TensorData::new(corner_weight, [n, 8, 1]), device),
-        Some(sh) => {
-            shifted_corner_weights(sh, rays, &t, (fracs, positions, inv_cell), [r, s], device)
+        Some(moved) => {
+            shifted_corner_weights(moved, &t, (fracs, positions, inv_cell), [r, s], device)
         }
     };
     let c = config.features;
@@ -344,10 +343,10 @@ pub fn render_shifted(
             }
         }
         let index = Tensor::<1, Int>::from_data(TensorData::new(lobe_index, [r * 4]), device);
-        let weight = match shift {
+        let weight = match &moved {
             None => Tensor::<2>::from_data(TensorData::new(lobe_weight, [r, 4]), device),
-            Some(sh) => {
-                let (_, dir) = shifted_rays(sh, rays, device);
+            Some((_, dir)) => {
+                let dir = dir.clone();
                 let sign = Tensor::<2>::from_data(TensorData::new(dz_sign, [r, 1]), device);
                 let dz = (dir.clone().narrow(1, 2, 1) * sign).clamp_min(0.05);
                 let slope_t = dir.narrow(1, 0, 2).neg() / dz;
@@ -431,6 +430,15 @@ pub fn render_shifted(
     }
 }
 
+/// Direction `d` turned by the small rotation vector `w`, to first order: `d + w x d`.
+pub fn turned(w: [f32; 3], d: [f32; 3]) -> [f32; 3] {
+    [
+        d[0] + w[1] * d[2] - w[2] * d[1],
+        d[1] + w[2] * d[0] - w[0] * d[2],
+        d[2] + w[0] * d[1] - w[1] * d[0],
+    ]
+}
+
 /// The rays moved by `shift`, as tensors that carry its gradient: origins and directions,
 /// `[rays, 3]` each (the direction turned to first order, `d + w x d`).
 fn shifted_rays(shift: &RayShift, rays: &RayBatch, device: &Device) -> (Tensor<2>, Tensor<2>) {
@@ -445,15 +453,15 @@ fn shifted_rays(shift: &RayShift, rays: &RayBatch, device: &Device) -> (Tensor<2
     (o + shift.translation.clone(), d + cross)
 }
 
-/// The trilinear corner weights of shifted samples, `[rays * samples, 8, 1]`, as tensors
+/// The trilinear corner weights of shifted samples (`moved`: the shifted rays' origins and
+/// directions, [`shifted_rays`]), `[rays * samples, 8, 1]`, as tensors
 /// through which the loss reaches the shift: each fractional coordinate is its host value
 /// plus `(p - p_host) / cell`, which is zero in value and carries `d p / d shift`.
 ///
 /// `host` holds, per sample and axis (`[rays * samples * 3]` each): the fractional
 /// coordinate, the shifted position, and `1 / cell` (0 where the coordinate was clamped).
 fn shifted_corner_weights(
-    shift: &RayShift,
-    rays: &RayBatch,
+    (origin, dir): &(Tensor<2>, Tensor<2>),
     t: &[f32],
     host: (Vec<f32>, Vec<f32>, Vec<f32>),
     [r, s]: [usize; 2],
@@ -461,9 +469,8 @@ fn shifted_corner_weights(
 ) -> Tensor<3> {
     let n = r * s;
     let (fracs, positions, inv_cell) = host;
-    let (origin, dir) = shifted_rays(shift, rays, device);
-    let origin = origin.reshape([r, 1, 3]);
-    let dir = dir.reshape([r, 1, 3]);
+    let origin = origin.clone().reshape([r, 1, 3]);
+    let dir = dir.clone().reshape([r, 1, 3]);
     let t = Tensor::<3>::from_data(TensorData::new(t.to_vec(), [r, s, 1]), device);
     let p = (origin + t * dir).reshape([n, 3]);
     let p_host = Tensor::<2>::from_data(TensorData::new(positions, [n, 3]), device);

@@ -9,7 +9,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::model::{FieldConfig, NirfField};
 use crate::pose_refine::{PoseOffset, PoseOffsets, PoseRefineConfig};
-use crate::render::{GridPlacement, RayBatch, Sampling, render_shifted};
+use crate::render::{GridPlacement, RayBatch, Sampling, render_shifted, turned};
 
 /// Rays with their measured phase outputs, in training units.
 #[derive(Debug, Clone, Default, PartialEq)]
@@ -338,13 +338,7 @@ impl Trainer {
                 let gg = g1 * g1 + g2 * g2;
                 let mut d = [rays.dirs[3 * k], rays.dirs[3 * k + 1], rays.dirs[3 * k + 2]];
                 if let Some(turns) = &turns {
-                    let wv = &turns[3 * k..3 * k + 3];
-                    let cross = [
-                        wv[1] * d[2] - wv[2] * d[1],
-                        wv[2] * d[0] - wv[0] * d[2],
-                        wv[0] * d[1] - wv[1] * d[0],
-                    ];
-                    d = [d[0] + cross[0], d[1] + cross[1], d[2] + cross[2]];
+                    d = turned([turns[3 * k], turns[3 * k + 1], turns[3 * k + 2]], d);
                 }
                 for (c, b) in lobe.corners(FieldConfig::slopes(d)) {
                     let b = f64::from(b);
