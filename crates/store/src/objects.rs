@@ -12,7 +12,7 @@ use object_store::aws::AmazonS3Builder;
 use object_store::local::LocalFileSystem;
 use object_store::memory::InMemory;
 use object_store::path::Path;
-use object_store::{ObjectStore, ObjectStoreExt, PutPayload};
+use object_store::{ObjectStore, ObjectStoreExt, PutMode, PutPayload};
 use serde::{Deserialize, Serialize};
 
 use crate::error::{StoreError, StoreResult};
@@ -195,28 +195,69 @@ impl FrameObjects {
 
     /// Stores bytes under `key` once: the same bytes again are [`PutOutcome::AlreadyPresent`],
     /// other bytes are a conflict and leave the stored object untouched.
+    ///
+    /// The write is a conditional create (a hard link on a directory, `If-None-Match: *` on
+    /// S3), so of two uploads racing for one key exactly one creates it and the other is
+    /// compared against it. A store without conditional writes (an S3-compatible server with
+    /// them switched off) is read first and then written, which leaves that race open.
     pub async fn put_once(&self, key: &str, bytes: Bytes) -> StoreResult<PutOutcome> {
         let path = self.path(key);
-        match self.store.get(&path).await {
-            Ok(existing) => {
-                let stored = existing.bytes().await.map_err(Self::object_err(key))?;
-                if stored == bytes {
-                    return Ok(PutOutcome::AlreadyPresent);
-                }
-                return Err(StoreError::Conflict(format!(
-                    "object {key} is already stored with other bytes (checksum {}, this one {})",
-                    payload_checksum(&stored),
-                    payload_checksum(&bytes)
-                )));
-            }
-            Err(object_store::Error::NotFound { .. }) => {}
-            Err(e) => return Err(Self::object_err(key)(e)),
-        }
-        self.store
-            .put(&path, PutPayload::from(bytes))
+        // `Bytes` clones share the buffer: nothing is copied.
+        match self
+            .store
+            .put_opts(
+                &path,
+                PutPayload::from(bytes.clone()),
+                PutMode::Create.into(),
+            )
             .await
-            .map_err(Self::object_err(key))?;
-        Ok(PutOutcome::Created)
+        {
+            Ok(_) => Ok(PutOutcome::Created),
+            Err(object_store::Error::AlreadyExists { .. }) => {
+                self.compare_stored(key, &path, &bytes).await
+            }
+            Err(object_store::Error::NotImplemented { .. }) => {
+                match self.compare_stored(key, &path, &bytes).await {
+                    Err(StoreError::NotFound { .. }) => {
+                        self.store
+                            .put(&path, PutPayload::from(bytes))
+                            .await
+                            .map_err(Self::object_err(key))?;
+                        Ok(PutOutcome::Created)
+                    }
+                    other => other,
+                }
+            }
+            Err(e) => Err(Self::object_err(key)(e)),
+        }
+    }
+
+    /// [`PutOutcome::AlreadyPresent`] when the object under `key` holds `bytes`, a conflict
+    /// naming both checksums when it holds others, not found when there is none.
+    async fn compare_stored(
+        &self,
+        key: &str,
+        path: &Path,
+        bytes: &Bytes,
+    ) -> StoreResult<PutOutcome> {
+        let stored = match self.store.get(path).await {
+            Ok(existing) => existing.bytes().await.map_err(Self::object_err(key))?,
+            Err(object_store::Error::NotFound { .. }) => {
+                return Err(StoreError::NotFound {
+                    kind: "object",
+                    id: key.to_string(),
+                });
+            }
+            Err(e) => return Err(Self::object_err(key)(e)),
+        };
+        if stored == *bytes {
+            return Ok(PutOutcome::AlreadyPresent);
+        }
+        Err(StoreError::Conflict(format!(
+            "object {key} is already stored with other bytes (checksum {}, this one {})",
+            payload_checksum(&stored),
+            payload_checksum(bytes)
+        )))
     }
 
     /// Stores bytes under `key`, replacing what was there: for artefacts a stage derives
@@ -307,6 +348,53 @@ mod tests {
                 .join("objects/tenants/1/scans/2/frames/000003.frame")
                 .exists()
         );
+    }
+
+    /// Two uploads of one frame racing (a device's retry while its first stream is still being
+    /// stored): exactly one creates the object, and it keeps the winner's bytes. A read and
+    /// then a write let several "create" it, the last one's bytes winning over a row that
+    /// names the first one's checksum.
+    #[tokio::test(flavor = "multi_thread", worker_threads = 4)]
+    async fn of_uploads_racing_for_one_key_exactly_one_creates_it() {
+        let dir = tempfile::tempdir().expect("tempdir");
+        let local = FrameObjects::open(&ObjectStoreConfig {
+            url: dir.path().display().to_string(),
+            ..ObjectStoreConfig::default()
+        })
+        .expect("open dir");
+        for store in [FrameObjects::in_memory(), local] {
+            for round in 0..20 {
+                let key = FrameObjects::frame_key(1, 7, round);
+                let racers: Vec<_> = (0..8u8)
+                    .map(|k| {
+                        let store = store.clone();
+                        let key = key.clone();
+                        let bytes = Bytes::from(vec![k; 4096]);
+                        tokio::spawn(
+                            async move { (bytes.clone(), store.put_once(&key, bytes).await) },
+                        )
+                    })
+                    .collect();
+                let mut created = Vec::new();
+                for r in racers {
+                    let (bytes, outcome) = r.await.expect("task");
+                    match outcome {
+                        Ok(PutOutcome::Created) => created.push(bytes),
+                        Err(StoreError::Conflict(m)) => {
+                            assert!(m.contains("other bytes"), "{m}");
+                        }
+                        other => panic!("{}: unexpected {other:?}", store.describe()),
+                    }
+                }
+                assert_eq!(
+                    created.len(),
+                    1,
+                    "{} round {round}: creators",
+                    store.describe()
+                );
+                assert_eq!(store.get(&key).await.expect("get"), created[0]);
+            }
+        }
     }
 
     #[tokio::test]

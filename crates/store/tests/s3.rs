@@ -77,7 +77,7 @@ fn s3_config(port: u16, url: &str) -> ObjectStoreConfig {
     }
 }
 
-#[tokio::test]
+#[tokio::test(flavor = "multi_thread", worker_threads = 4)]
 async fn frames_are_stored_once_in_s3_and_read_back() {
     let moto = start_moto().await;
     create_bucket(moto.port, "nirf-frames").await;
@@ -104,6 +104,27 @@ async fn frames_are_stored_once_in_s3_and_read_back() {
         "bytes survive the round trip"
     );
     assert!(store.exists(&key).await.expect("exists"));
+    // Uploads racing for one key: the conditional create lets exactly one of them in.
+    let raced = FrameObjects::frame_key(4, 17, 4);
+    let racers: Vec<_> = (0..4u8)
+        .map(|k| {
+            let (store, raced) = (store.clone(), raced.clone());
+            tokio::spawn(async move {
+                let bytes = Bytes::from(vec![k; 2048]);
+                (bytes.clone(), store.put_once(&raced, bytes).await)
+            })
+        })
+        .collect();
+    let mut created = Vec::new();
+    for r in racers {
+        match r.await.expect("task") {
+            (bytes, Ok(PutOutcome::Created)) => created.push(bytes),
+            (_, Err(StoreError::Conflict(_))) => {}
+            (_, other) => panic!("racing put: {other:?}"),
+        }
+    }
+    assert_eq!(created.len(), 1, "one racer creates the object");
+    assert_eq!(store.get(&raced).await.expect("get raced"), created[0]);
     // The prefix is part of the key in the bucket: a store without it does not see the frame.
     let bare = FrameObjects::open(&s3_config(moto.port, "s3://nirf-frames")).expect("open bare");
     assert!(!bare.exists(&key).await.expect("exists"));

@@ -1,6 +1,7 @@
 //! `nirf bench ingest`: sustained ingest from many concurrent agents over loopback, next to a
 //! bare tonic server that receives the same chunks and does nothing with them. The ratio of
-//! the two is the cost of checking, decoding and storing frames.
+//! the two is the cost of checking, decoding and storing frames. The two steps no server can
+//! skip (a frame's SHA-256 and its write) are timed alone too, which bounds that ratio.
 
 use std::sync::Arc;
 use std::sync::atomic::{AtomicI64, Ordering};
@@ -282,6 +283,57 @@ async fn run_load(
     })
 }
 
+/// The two steps every stored frame needs whatever the server does around them, timed alone
+/// on one thread: its SHA-256, and its write into a local objects directory (a conditional
+/// create, as ingest does it). With the bare stream's cost they bound the ratio.
+#[derive(Debug, Clone, serde::Serialize)]
+struct FrameFloor {
+    sha256_mb_per_second: f64,
+    object_put_mb_per_second: f64,
+}
+
+impl FrameFloor {
+    /// The best ratio a server doing only these two steps beside the transport could reach
+    /// when the run is CPU-bound on `cores` (clients, server and database share them): per
+    /// byte, the bare run's cost plus the two steps spread over the cores.
+    fn ratio_ceiling(&self, bare_mb_per_second: f64, cores: usize) -> f64 {
+        let steps =
+            (1.0 / self.sha256_mb_per_second + 1.0 / self.object_put_mb_per_second) / cores as f64;
+        (1.0 / bare_mb_per_second) / (1.0 / bare_mb_per_second + steps)
+    }
+}
+
+/// Times [`FrameFloor`]'s steps over `frames` payloads cycled from `payloads`.
+async fn measure_floor(payloads: &[SpooledFrame], frames: usize) -> anyhow::Result<FrameFloor> {
+    let bytes: usize = (0..frames)
+        .map(|i| payloads[i % payloads.len()].payload.len())
+        .sum();
+    let started = Instant::now();
+    let mut agree = 0;
+    for i in 0..frames {
+        let f = &payloads[i % payloads.len()];
+        agree += usize::from(nirf_tof::checksum::payload_checksum(&f.payload) == f.sha256);
+    }
+    let sha_s = started.elapsed().as_secs_f64();
+    anyhow::ensure!(agree == frames, "checksums disagree with the payloads'");
+    let dir = tempfile::tempdir().context("creating the floor's objects directory")?;
+    let objects = nirf_store::FrameObjects::open(&ObjectStoreConfig {
+        url: dir.path().display().to_string(),
+        ..ObjectStoreConfig::default()
+    })?;
+    let started = Instant::now();
+    for i in 0..frames {
+        let key = nirf_store::FrameObjects::frame_key(1, 1, i as i64);
+        let payload = bytes::Bytes::from(payloads[i % payloads.len()].payload.clone());
+        objects.put_once(&key, payload).await?;
+    }
+    let put_s = started.elapsed().as_secs_f64();
+    Ok(FrameFloor {
+        sha256_mb_per_second: bytes as f64 / sha_s / 1e6,
+        object_put_mb_per_second: bytes as f64 / put_s / 1e6,
+    })
+}
+
 /// Runs the benchmark.
 pub fn run(args: BenchIngestArgs) -> anyhow::Result<()> {
     tokio::runtime::Builder::new_multi_thread()
@@ -414,6 +466,7 @@ async fn run_async(args: BenchIngestArgs) -> anyhow::Result<()> {
     store.close().await;
     let database = redact_url(&scratch.url);
     scratch.close().await?;
+    let floor = measure_floor(&payloads, 240).await?;
 
     let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
     let mean_kb =
@@ -427,8 +480,10 @@ async fn run_async(args: BenchIngestArgs) -> anyhow::Result<()> {
                 "frame_kb": mean_kb,
                 "frames_per_stream": args.frames_per_stream,
                 "payload_check": format!("{:?}", args.payload_check).to_lowercase(),
+                "floor": floor,
                 "runs": rows.iter().map(|(i, b)| serde_json::json!({
                     "ingest": i, "bare": b, "ratio": i.mb_per_second / b.mb_per_second,
+                    "ratio_ceiling": floor.ratio_ceiling(b.mb_per_second, cores),
                 })).collect::<Vec<_>>(),
             })
         );
@@ -443,7 +498,13 @@ async fn run_async(args: BenchIngestArgs) -> anyhow::Result<()> {
             args.payload_check
         );
         println!(
-            "{:>6} | {:>9} {:>8} {:>8} {:>8} | {:>9} {:>8} {:>8} | {:>5}",
+            "one thread, the steps every frame needs: SHA-256 {:.0} MB/s, objects-directory \
+             write {:.0} MB/s; ceiling: the ratio a server doing only these beside the \
+             transport would reach, CPU-bound on {cores} cores",
+            floor.sha256_mb_per_second, floor.object_put_mb_per_second
+        );
+        println!(
+            "{:>6} | {:>9} {:>8} {:>8} {:>8} | {:>9} {:>8} {:>8} | {:>5} {:>7}",
             "agents",
             "frames/s",
             "MB/s",
@@ -452,11 +513,12 @@ async fn run_async(args: BenchIngestArgs) -> anyhow::Result<()> {
             "bare f/s",
             "MB/s",
             "ack p99",
-            "ratio"
+            "ratio",
+            "ceiling"
         );
         for (i, b) in &rows {
             println!(
-                "{:>6} | {:>9.0} {:>8.1} {:>6.1}ms {:>6.1}ms | {:>9.0} {:>8.1} {:>6.1}ms | {:>5.2}",
+                "{:>6} | {:>9.0} {:>8.1} {:>6.1}ms {:>6.1}ms | {:>9.0} {:>8.1} {:>6.1}ms | {:>5.2} {:>7.2}",
                 i.agents,
                 i.frames_per_second,
                 i.mb_per_second,
@@ -465,7 +527,8 @@ async fn run_async(args: BenchIngestArgs) -> anyhow::Result<()> {
                 b.frames_per_second,
                 b.mb_per_second,
                 b.ack_p99_ms,
-                i.mb_per_second / b.mb_per_second
+                i.mb_per_second / b.mb_per_second,
+                floor.ratio_ceiling(b.mb_per_second, cores)
             );
         }
     }
