@@ -12,6 +12,8 @@ use nirf_detect::evaluation::{
 };
 use nirf_detect::score::score_scan;
 use nirf_detect::{DetectConfig, Stages, TrainedField, detect};
+use nirf_field::NirfField;
+use nirf_field::checkpoint::CheckpointMeta;
 use nirf_field::device::inference_device;
 use nirf_tof::truth::{Detections, Truth};
 use nirf_tof::{Bundle, SimulationConfig, Simulator};
@@ -195,6 +197,83 @@ fn slug(text: &str) -> String {
         .collect()
 }
 
+/// A trained field and its checkpoint's description.
+type CachedField = (NirfField, CheckpointMeta);
+
+/// Trained fields kept under `--out/fields/<key>/`, so that rows scoring one scan (the
+/// ablation's full and "without S1" rows), an interrupted run and other shards train it once.
+/// The key covers everything a field depends on: the simulated scan's settings (scene, seed,
+/// frames, tracking), the fit's settings and the `nirf` version.
+struct FieldCache {
+    dir: PathBuf,
+    /// Fields this process trained.
+    trained: usize,
+    /// Fields this process read back instead of training.
+    reused: usize,
+}
+
+impl FieldCache {
+    /// The field stored under `key`, read onto `device`; `None` when there is none. A stored
+    /// field that cannot be read is an error naming it (not a scan's failure: the run stops).
+    fn cached(
+        &mut self,
+        key: &str,
+        device: &burn::prelude::Device,
+    ) -> anyhow::Result<Option<CachedField>> {
+        let dir = self.dir.join(key);
+        if !dir.is_dir() {
+            return Ok(None);
+        }
+        let loaded = nirf_field::checkpoint::load(&dir, device).with_context(|| {
+            format!(
+                "reading the cached field {} (delete it to train it again)",
+                dir.display()
+            )
+        })?;
+        self.reused += 1;
+        Ok(Some(loaded))
+    }
+
+    /// Trains the field for `bundle` and stores it under `key` (written beside its place and
+    /// renamed, so that a reader never sees half of one).
+    fn train(
+        &mut self,
+        key: &str,
+        bundle: &Bundle,
+        settings: &FitSettings,
+    ) -> anyhow::Result<CachedField> {
+        let fitted = fit(bundle, settings)?;
+        let staging = self
+            .dir
+            .join(format!(".{key}.{}.partial", std::process::id()));
+        nirf_field::checkpoint::save(&staging, &fitted.field, &fitted.meta)
+            .with_context(|| format!("caching the field in {}", staging.display()))?;
+        if std::fs::rename(&staging, self.dir.join(key)).is_err() {
+            // Another shard stored the same field first: theirs is kept.
+            std::fs::remove_dir_all(&staging).ok();
+        }
+        self.trained += 1;
+        Ok((fitted.field, fitted.meta))
+    }
+}
+
+/// Where [`run_method`] takes its field from (NIRF with the fine stage).
+enum FieldSource<'a> {
+    /// Read back from the cache.
+    Cached(Box<CachedField>),
+    /// Trained, and stored in the cache under `key`.
+    Train {
+        cache: &'a mut FieldCache,
+        key: &'a str,
+    },
+}
+
+/// A short hex key over `parts`.
+fn cache_key(parts: &[&str]) -> String {
+    let joined = parts.join("\n");
+    nirf_tof::checksum::payload_checksum(joined.as_bytes())[..16].to_string()
+}
+
 /// Detects with `method` on the bundle at `dir`, with the fine stage's verdicts (unlabelled);
 /// the truth is not read here.
 fn run_method(
@@ -202,7 +281,8 @@ fn run_method(
     condition: &Condition,
     bundle: &Bundle,
     settings: &FitSettings,
-    device_name: &str,
+    device: &burn::prelude::Device,
+    field: Option<FieldSource<'_>>,
 ) -> anyhow::Result<(Detections, Vec<FineCellRecord>)> {
     let spec = bundle.sensor().clone();
     let (frames, poses) = read_scan(bundle)?;
@@ -216,16 +296,18 @@ fn run_method(
             Vec::new(),
         )),
         Method::Nirf => {
-            let device = inference_device(device_name)?;
-            let fitted = if condition.stages.s2 {
-                Some(fit(bundle, settings)?)
-            } else {
-                None
+            // The fine stage (S2) is the one that needs a field.
+            let fitted = match field.filter(|_| condition.stages.s2) {
+                None => None,
+                Some(FieldSource::Cached(f)) => Some(*f),
+                Some(FieldSource::Train { cache, key }) => {
+                    Some(cache.train(key, bundle, settings)?)
+                }
             };
-            let trained = fitted.as_ref().map(|f| TrainedField {
-                field: &f.field,
-                meta: &f.meta,
-                device: &device,
+            let trained = fitted.as_ref().map(|(field, meta)| TrainedField {
+                field,
+                meta,
+                device,
             });
             let run = detect(&spec, &frames, &poses, trained.as_ref(), &config)?;
             let fine = run.verdicts.iter().map(FineCellRecord::new).collect();
@@ -330,6 +412,14 @@ pub fn run(args: EvalArgs) -> anyhow::Result<()> {
             .collect()
     };
     let work = tempfile::tempdir().context("creating a scratch directory")?;
+    let mut fields = FieldCache {
+        dir: args.out.join("fields"),
+        trained: 0,
+        reused: 0,
+    };
+    std::fs::create_dir_all(&fields.dir)
+        .with_context(|| format!("creating {}", fields.dir.display()))?;
+    let device = inference_device(&args.device)?;
     let bar = crate::progress::bar(to_run.len() as u64, "eval", "scans");
     let mut ran = 0usize;
     for (i, (row, seed, name)) in plan.iter().enumerate() {
@@ -345,33 +435,53 @@ pub fn run(args: EvalArgs) -> anyhow::Result<()> {
         bar.set_message(name.clone());
         let bundle_dir = work.path().join(name);
         let truth_path = work.path().join(format!("{name}.truth.json"));
-        let sim = Simulator::new(SimulationConfig {
+        let mut sim_config = SimulationConfig {
             scene: row.scene.clone(),
             seed,
             frames,
             write_noise_free: false,
-            scan_id: Some(name.clone()),
+            scan_id: None,
             tracking: if args.exact_poses {
                 crate::simulate::exact_tracking()
             } else {
                 nirf_tof::trajectory::TrackingNoise::default()
             },
             ..SimulationConfig::default()
-        });
+        };
+        // Rows that simulate the same scan (the ablation's) get the same scan id, so that a
+        // field trained for one passes the detector's check that it was trained on this scan.
+        let scan_key = cache_key(&[
+            &serde_json::to_string(&sim_config).context("describing the simulated scan")?
+        ]);
+        sim_config.scan_id = Some(format!("eval-{scan_key}"));
+        let field_key = cache_key(&[
+            &scan_key,
+            &format!("{:?}", settings.fit),
+            env!("CARGO_PKG_VERSION"),
+        ]);
+        let sim = Simulator::new(sim_config);
         sim.write(&bundle_dir, Some(&truth_path), &|| {})
             .with_context(|| format!("simulating {name}"))?;
         let bundle = Bundle::open(&bundle_dir)
             .with_context(|| format!("opening {}", bundle_dir.display()))?;
         for method in mine {
             let t0 = Instant::now();
+            // Read back here, outside the scan's own failures: a damaged cache stops the run.
+            let field = if method == Method::Nirf && row.stages.s2 {
+                Some(match fields.cached(&field_key, &device)? {
+                    Some(f) => FieldSource::Cached(Box::new(f)),
+                    None => FieldSource::Train {
+                        cache: &mut fields,
+                        key: &field_key,
+                    },
+                })
+            } else {
+                None
+            };
             // A scan the detector cannot handle (no screen found, say) raises nothing; the
             // suite records why and goes on.
             let (detections, mut fine, error) = match run_method(
-                method,
-                row,
-                &bundle,
-                &settings,
-                &args.device,
+                method, row, &bundle, &settings, &device, field,
             ) {
                 Ok((d, fine)) => (d, fine, None),
                 Err(e) => {
@@ -464,6 +574,12 @@ pub fn run(args: EvalArgs) -> anyhow::Result<()> {
         outcomes.len(),
         if missing > 0 { " (incomplete)" } else { "" },
         table_path.display()
+    );
+    println!(
+        "fields: {} trained, {} read back from {}",
+        fields.trained,
+        fields.reused,
+        fields.dir.display()
     );
     Ok(())
 }

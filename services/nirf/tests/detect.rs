@@ -586,3 +586,69 @@ fn exact_poses_are_the_truths_poses_and_tracked_ones_are_not() {
     assert!(poses_of("exact", &["--exact-poses"]) < 1e-12);
     assert!(poses_of("tracked", &[]) > 1e-4);
 }
+
+#[test]
+fn the_ablation_trains_its_scan_once_and_a_resumed_run_reads_the_field_back() {
+    let dir = tempfile::tempdir().expect("tmp");
+    let out_dir = dir.path().join("eval");
+    let o = out_dir.to_str().expect("utf-8");
+    let eval = |extra: &[&str]| {
+        let base = [
+            "eval", "--quick", "--group", "ablation", "--method", "nirf", "--scans", "1",
+            "--frames", "12", "--iters", "3", "--out", o,
+        ];
+        nirf(&[&base[..], extra].concat())
+    };
+    let fields = || {
+        let mut names: Vec<String> = std::fs::read_dir(out_dir.join("fields"))
+            .expect("fields")
+            .map(|e| e.expect("entry").file_name().to_string_lossy().into_owned())
+            .collect();
+        names.sort();
+        names
+    };
+    // The full row and "without S1" score one scan with one field; "without S2" needs none.
+    let out = eval(&[]);
+    assert!(out.status.success(), "{}", text(&out));
+    assert!(
+        text(&out).contains("fields: 1 trained, 1 read back"),
+        "{}",
+        text(&out)
+    );
+    let cached = fields();
+    assert_eq!(cached.len(), 1, "{cached:?}");
+    for row in ["full", "without-s1", "without-s2"] {
+        let record = out_dir.join(format!("scans/ablation-{row}-1000-nirf.json"));
+        assert!(record.is_file(), "{}", record.display());
+    }
+    // A resumed run that lost one record reads the field back instead of training it.
+    std::fs::remove_file(out_dir.join("scans/ablation-without-s1-1000-nirf.json")).expect("rm");
+    let out = eval(&["--resume"]);
+    assert!(out.status.success(), "{}", text(&out));
+    assert!(
+        text(&out).contains("1 scans run") && text(&out).contains("fields: 0 trained, 1 read back"),
+        "{}",
+        text(&out)
+    );
+    // Another seed is another scan, and another field.
+    let out = eval(&["--seed", "1001", "--resume"]);
+    assert!(out.status.success(), "{}", text(&out));
+    assert!(
+        text(&out).contains("fields: 1 trained, 1 read back"),
+        "{}",
+        text(&out)
+    );
+    assert_eq!(fields().len(), 2, "{:?}", fields());
+    // A damaged cached field stops the run and is named, not silently trained again.
+    let meta = out_dir.join("fields").join(&cached[0]).join("field.json");
+    assert!(meta.is_file(), "{}", meta.display());
+    std::fs::write(&meta, b"{ not json").expect("damage");
+    std::fs::remove_file(out_dir.join("scans/ablation-full-1000-nirf.json")).expect("rm");
+    let out = eval(&["--resume"]);
+    assert!(!out.status.success());
+    assert!(
+        text(&out).contains("cached field") && text(&out).contains(&cached[0]),
+        "{}",
+        text(&out)
+    );
+}
