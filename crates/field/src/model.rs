@@ -150,7 +150,15 @@ impl FieldConfig {
 
     /// Builds a field with small random weights drawn from `seed` (the grid and time codes
     /// from our generator, the MLPs from the device's generator seeded with it).
+    ///
+    /// The device's generator is shared by the process, and burn draws a layer's weights
+    /// lazily, at its first use. So the seeding and every MLP draw happen here, under
+    /// [`DEVICE_RNG`]: fields built on several threads at once (tests, a process fitting two
+    /// scans) each get exactly the weights their seed gives alone.
     pub fn init(&self, device: &Device, seed: u64) -> NirfField {
+        let _draws = DEVICE_RNG
+            .lock()
+            .unwrap_or_else(std::sync::PoisonError::into_inner);
         device.seed(seed);
         let c = self.features;
         let e = self.dir_encoding_len();
@@ -185,12 +193,26 @@ impl FieldConfig {
             // softplus(-6) = 0.0025: the lobe starts dark and grows where the data are bright.
             lobe: Param::from_tensor(Tensor::full([lobe_cells, 1], -6.0, device)),
             specular: Param::from_tensor(Tensor::zeros([cells, 1], device)),
-            static_hidden: LinearConfig::new(c - 1 + e, self.hidden).init(device),
-            static_out: LinearConfig::new(self.hidden, 1).init(device),
-            dyn_hidden: LinearConfig::new(c - 1 + e + self.time_code, self.hidden).init(device),
-            dyn_out: LinearConfig::new(self.hidden, 2).init(device),
+            static_hidden: drawn(LinearConfig::new(c - 1 + e, self.hidden).init(device)),
+            static_out: drawn(LinearConfig::new(self.hidden, 1).init(device)),
+            dyn_hidden: drawn(
+                LinearConfig::new(c - 1 + e + self.time_code, self.hidden).init(device),
+            ),
+            dyn_out: drawn(LinearConfig::new(self.hidden, 2).init(device)),
         }
     }
+}
+
+/// Held while the device's shared generator is seeded and drawn from ([`FieldConfig::init`]).
+static DEVICE_RNG: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
+/// `layer` with its weights drawn now rather than at its first use.
+fn drawn(layer: Linear) -> Linear {
+    let _ = layer.weight.val();
+    if let Some(bias) = &layer.bias {
+        let _ = bias.val();
+    }
+    layer
 }
 
 /// The trainable field.
