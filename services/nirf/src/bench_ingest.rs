@@ -321,11 +321,18 @@ async fn measure_floor(payloads: &[SpooledFrame], frames: usize) -> anyhow::Resu
         url: dir.path().display().to_string(),
         ..ObjectStoreConfig::default()
     })?;
+    // Ingest moves each payload into the store without a copy; so does this (clones of
+    // `Bytes` share their buffer).
+    let shared: Vec<bytes::Bytes> = payloads
+        .iter()
+        .map(|f| bytes::Bytes::from(f.payload.clone()))
+        .collect();
     let started = Instant::now();
     for i in 0..frames {
         let key = nirf_store::FrameObjects::frame_key(1, 1, i as i64);
-        let payload = bytes::Bytes::from(payloads[i % payloads.len()].payload.clone());
-        objects.put_once(&key, payload).await?;
+        objects
+            .put_once(&key, shared[i % shared.len()].clone())
+            .await?;
     }
     let put_s = started.elapsed().as_secs_f64();
     Ok(FrameFloor {
