@@ -192,6 +192,27 @@ fn filled_screen_mask(
     region.iter().any(|r| *r).then_some(region)
 }
 
+/// How much of the projected screen a view's own dark region may leave out and still be
+/// trusted: a pose a few millimetres off leaves out a strip a pixel or so wide along the
+/// outline, about 5% of a phone's screen at 60 cm.
+const REGION_SHORTFALL: f64 = 0.12;
+
+/// The pixels of the projected screen `on_screen` that the view's dark region `seen` covers
+/// too, or `on_screen` alone when `seen` leaves out more than [`REGION_SHORTFALL`] of it: a
+/// bright streak of the panel's pattern that runs across the whole screen cuts the dark
+/// region in two, the seed keeps one side, and the other side, cameras and all, would be
+/// hidden from the coarse stage in that view.
+fn agreed_screen(on_screen: Vec<bool>, seen: &[bool]) -> Vec<bool> {
+    let projected = on_screen.iter().filter(|p| **p).count();
+    let agreed: Vec<bool> = on_screen.iter().zip(seen).map(|(a, b)| *a && *b).collect();
+    let kept = agreed.iter().filter(|p| **p).count();
+    if (kept as f64) < (1.0 - REGION_SHORTFALL) * projected as f64 {
+        on_screen
+    } else {
+        agreed
+    }
+}
+
 /// `mask` less every pixel within `by` pixels (4-neighbour steps) of its outside.
 fn erode(mask: &[bool], width: usize, by: usize) -> Vec<bool> {
     let n = mask.len();
@@ -239,8 +260,8 @@ pub fn view_reflections(
     // highlight and the camera stay in). A pose a few millimetres off would otherwise put the
     // panel's edge inside the projected outline.
     let seen = filled_screen_mask(view, spec, hint.seed_for(spec, &view.pose), config);
-    let on_screen: Vec<bool> = match seen {
-        Some(seen) => on_screen.iter().zip(&seen).map(|(a, b)| *a && *b).collect(),
+    let on_screen = match seen {
+        Some(seen) => agreed_screen(on_screen, &seen),
         None => on_screen,
     };
     let inside = erode(&on_screen, width, config.edge_margin_px);

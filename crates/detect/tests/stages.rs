@@ -1,6 +1,7 @@
 //! The detector's stages on hand-made screens and views: the per-view homography against
 //! exact ray casting, the coarse stage finding a blob that stays put on the screen among
-//! ones that move, and the combined filter's per-frame filters.
+//! ones that move, or beyond a streak that cuts the panel's dark region in two, and the
+//! combined filter's per-frame filters.
 
 use nalgebra::Vector3;
 use nirf_detect::baseline::{BaselineConfig, frame_candidates};
@@ -184,6 +185,70 @@ fn a_screen_blob_too_big_for_a_cell_is_never_a_reflection() {
         &CoarseConfig::default(),
     );
     assert!(result.reflections.is_empty(), "{:?}", result.reflections);
+}
+
+/// `view` with the wall around the screen four times as bright as the panel (at 0.65 m),
+/// and, when `streak` is given, a vertical band of the panel's pattern three times as
+/// bright as the panel between those screen u, from the screen's top to its bottom.
+fn view_on_wall(
+    slot: usize,
+    pose: Pose,
+    spec: &SensorSpec,
+    screen: &Screen,
+    spots: &[[f64; 2]],
+    streak: Option<[f64; 2]>,
+) -> View {
+    let mut v = view(slot, pose, spec, screen, spots);
+    let w = spec.width as usize;
+    let to_screen = screen.image_to_screen(spec, &pose).expect("in view");
+    let wall = phase_from_distance(0.65, spec.modulation_hz);
+    for i in 0..v.p1.len() {
+        let uv = to_screen
+            .apply([(i % w) as f64, (i / w) as f64])
+            .expect("finite");
+        let inside = (0.0..=1.0).contains(&uv[0]) && (0.0..=1.0).contains(&uv[1]);
+        if !inside {
+            v.p1[i] = (400.0 * wall.cos()) as f32;
+            v.p2[i] = (400.0 * wall.sin()) as f32;
+        } else if streak.is_some_and(|[a, b]| (a..=b).contains(&uv[0])) {
+            v.p1[i] *= 3.0;
+            v.p2[i] *= 3.0;
+        }
+    }
+    v
+}
+
+#[test]
+fn a_camera_beyond_a_streak_that_cuts_the_dark_screen_in_two_is_still_seen() {
+    let spec = SensorSpec::nimbus_3d();
+    let screen = phone_screen();
+    // The seed (the image's centre) lands right of the streak; the camera is left of it.
+    let camera_uv = [0.15, 0.5];
+    let run = |streak: Option<[f64; 2]>| {
+        let views: Vec<View> = (0..6)
+            .map(|k| {
+                let pose = pose_at(-0.06 + 0.02 * k as f64, 0.0);
+                view_on_wall(k, pose, &spec, &screen, &[camera_uv], streak)
+            })
+            .collect();
+        coarse_stage(
+            &views,
+            &spec,
+            &screen,
+            &ScreenHint::Centre,
+            &CoarseConfig::default(),
+        )
+    };
+    let camera_cell = screen.grid.cell_of(camera_uv).expect("on screen");
+    for streak in [None, Some([0.3, 0.34])] {
+        let result = run(streak);
+        assert_eq!(result.skipped_views, 0, "streak {streak:?}");
+        let cells: Vec<_> = result.suspicious.iter().map(|c| c.cell).collect();
+        // Only the camera: the streak is far bigger than a cell, and the wall's edge is
+        // outside the screen.
+        assert_eq!(cells, vec![camera_cell], "streak {streak:?}");
+        assert_eq!(result.suspicious[0].slots, vec![0, 1, 2, 3, 4, 5]);
+    }
 }
 
 /// A frame of 40 x 30 pixels at 0.5 m with amplitude 100, with patches added.
