@@ -10,6 +10,7 @@
 //! - [`slab`]: the box around the screen that the field covers, and pixel rays;
 //! - [`screen_prompt`]: an operator's point or corners marking the screen, placed in the world;
 //! - [`model`]: the field (voxel features, reflectance MLPs, per-frame time codes);
+//! - [`pose_smooth`]: tracked positions smoothed over the scan;
 //! - [`outline_align`]: poses turned so that the screen's projection meets its outline;
 //! - [`outline_depth`]: the screen plane's distance from its outline seen from many sides;
 //! - [`pose_init`]: poses from the screen's plane and outline, for bundles without any;
@@ -35,6 +36,7 @@ pub mod outline_align;
 pub mod outline_depth;
 pub mod pose_init;
 pub mod pose_refine;
+pub mod pose_smooth;
 pub mod quality;
 pub mod query;
 pub mod render;

@@ -17,6 +17,7 @@ use nirf_tof::frame::neighbours4;
 use nirf_tof::{PhaseFrame, Pose, SensorSpec};
 use serde::{Deserialize, Serialize};
 
+use crate::pose_smooth::smoothed_positions;
 use crate::screen_prompt::{MaskSeed, ScreenHint};
 use crate::slab::{ScreenSlab, SlabConfig, screen_mask};
 
@@ -237,8 +238,9 @@ pub fn align_to_outline(
 }
 
 /// Finds the slab and aligns the poses to the screen's outline, `rounds` times: each round
-/// fits the slab with the current poses and aligns the original poses to it. Returns the
-/// aligned poses, the slab fitted with them, and the last round's report.
+/// fits the slab with the current poses and aligns the original poses, their positions
+/// smoothed over `config.smooth_half_window` frames ([`smoothed_positions`]), to it.
+/// Returns the aligned poses, the slab fitted with them, and the last round's report.
 pub fn aligned_poses(
     spec: &SensorSpec,
     frames: &[PhaseFrame],
@@ -246,12 +248,13 @@ pub fn aligned_poses(
     config: &SlabConfig,
     rounds: usize,
 ) -> crate::Result<(Vec<Pose>, ScreenSlab, AlignReport)> {
-    let mut current = poses.to_vec();
-    let mut report = AlignReport::default();
     // Each frame's region is sought where the prompt lands by the tracked pose: a pose off
     // by a pixel or two still seeds inside the same dark region.
     let seeds =
         ScreenHint::resolve(config.prompt.as_ref(), spec, frames, poses)?.seeds(spec, poses);
+    let poses = &smoothed_positions(poses, config.smooth_half_window);
+    let mut current = poses.to_vec();
+    let mut report = AlignReport::default();
     for _ in 0..rounds {
         let slab = ScreenSlab::estimate_with_outline_poses(spec, frames, &current, poses, config)?;
         let m = config.margin_m;
