@@ -214,10 +214,10 @@ impl FrameObjects {
         {
             Ok(_) => Ok(PutOutcome::Created),
             Err(object_store::Error::AlreadyExists { .. }) => {
-                self.compare_stored(key, &path, &bytes).await
+                self.compare_stored(key, &bytes).await
             }
             Err(object_store::Error::NotImplemented { .. }) => {
-                match self.compare_stored(key, &path, &bytes).await {
+                match self.compare_stored(key, &bytes).await {
                     Err(StoreError::NotFound { .. }) => {
                         self.store
                             .put(&path, PutPayload::from(bytes))
@@ -234,22 +234,8 @@ impl FrameObjects {
 
     /// [`PutOutcome::AlreadyPresent`] when the object under `key` holds `bytes`, a conflict
     /// naming both checksums when it holds others, not found when there is none.
-    async fn compare_stored(
-        &self,
-        key: &str,
-        path: &Path,
-        bytes: &Bytes,
-    ) -> StoreResult<PutOutcome> {
-        let stored = match self.store.get(path).await {
-            Ok(existing) => existing.bytes().await.map_err(Self::object_err(key))?,
-            Err(object_store::Error::NotFound { .. }) => {
-                return Err(StoreError::NotFound {
-                    kind: "object",
-                    id: key.to_string(),
-                });
-            }
-            Err(e) => return Err(Self::object_err(key)(e)),
-        };
+    async fn compare_stored(&self, key: &str, bytes: &Bytes) -> StoreResult<PutOutcome> {
+        let stored = self.get(key).await?;
         if stored == *bytes {
             return Ok(PutOutcome::AlreadyPresent);
         }
