@@ -34,6 +34,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::error::{FieldError, Result};
 use crate::outline_align::filled_screen_region;
+use crate::pose_smooth::{half_window, smoothed_position};
 use crate::screen_prompt::{MaskSeed, ScreenHint};
 use crate::slab::{SlabConfig, fit_plane, pixel_ray, screen_points};
 
@@ -439,12 +440,12 @@ pub fn initial_poses(
         .enumerate()
         .filter_map(|(k, s)| s.map(|s| (k, s.sensor_pose().position())))
         .collect();
-    let half_window = (frames.len() / 20).max(3);
+    let window = half_window(0.05, frames.len());
     let own: Vec<Option<Pose>> = own
         .iter()
         .enumerate()
         .map(|(k, s)| {
-            s.map(|s| match smoothed_position(&raw, k, half_window) {
+            s.map(|s| match smoothed_position(&raw, k, window) {
                 Some(p) => looking_at_screen(&s, p),
                 None => s.sensor_pose(),
             })
@@ -490,60 +491,6 @@ fn looking_at_screen(seen: &ScreenInCamera, position: Vector3<f64>) -> Pose {
         UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(rotation));
     iso.translation.vector = position;
     Pose::from_isometry(&iso)
-}
-
-/// The position at frame `k` of a robust local quadratic through the frames' `raw`
-/// positions within `half_window` frames (tricube weights in time, two rounds of bisquare
-/// weights against outliers); `None` with fewer than four frames in the window.
-fn smoothed_position(
-    raw: &[(usize, Vector3<f64>)],
-    k: usize,
-    half_window: usize,
-) -> Option<Vector3<f64>> {
-    let near: Vec<(f64, Vector3<f64>, f64)> = raw
-        .iter()
-        .filter(|(j, _)| j.abs_diff(k) <= half_window)
-        .map(|(j, p)| {
-            let x = (*j as f64 - k as f64) / (half_window as f64 + 1.0);
-            (x, *p, (1.0 - x.abs().powi(3)).powi(3))
-        })
-        .collect();
-    if near.len() < 4 {
-        return None;
-    }
-    let mut robust = vec![1.0; near.len()];
-    let mut fit = Vector3::zeros();
-    for round in 0..3 {
-        // Weighted least squares for a + b x + c x^2 in each coordinate; the value at x = 0
-        // is a.
-        let mut m = Matrix3::zeros();
-        let mut rhs = Matrix3::zeros();
-        for ((x, p, w), r) in near.iter().zip(&robust) {
-            let basis = Vector3::new(1.0, *x, x * x);
-            m += basis * basis.transpose() * (w * r);
-            rhs += basis * p.transpose() * (w * r);
-        }
-        let coef = m.try_inverse()? * rhs;
-        fit = coef.row(0).transpose();
-        if round == 2 {
-            break;
-        }
-        let residuals: Vec<f64> = near
-            .iter()
-            .map(|(x, p, _)| {
-                let basis = Vector3::new(1.0, *x, x * x);
-                (p - coef.transpose() * basis).norm()
-            })
-            .collect();
-        let mut sorted = residuals.clone();
-        sorted.sort_by(f64::total_cmp);
-        let scale = 6.0 * sorted[sorted.len() / 2].max(1e-6);
-        for (r, e) in robust.iter_mut().zip(&residuals) {
-            let u = (e / scale).min(1.0);
-            *r = (1.0 - u * u).powi(2);
-        }
-    }
-    Some(fit)
 }
 
 /// The convex hull of `points`, counter-clockwise (Andrew's monotone chain).

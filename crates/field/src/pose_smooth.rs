@@ -3,101 +3,101 @@
 //! the error over the distance: 3 mm at 60 cm is 0.005 in slope, against a streak of the
 //! panel's pattern 0.012 wide. The outline's alignment cannot take it out: on the screen's
 //! plane a position error and the turn that cancels its image shift look the same, and the
-//! turn is what it corrects. A hand-held sweep moves smoothly over a second and the noise
-//! does not, so each position is replaced by a robust local quadratic over its neighbours
-//! in time. Hand shake faster than that (2 to 9 Hz, under a millimetre) is smoothed away
-//! with the noise; a tracker's slow drift stays, as nothing here tells it from the sweep.
+//! turn is what it corrects. A hand-held sweep moves smoothly over a few tenths of the scan
+//! and the noise does not, so each position is replaced by a robust local quadratic over its
+//! neighbours in time; the same smoothing places the sensor in scans without poses
+//! ([`crate::pose_init`]). Hand shake (2 to 9 Hz, under a millimetre) is smoothed away with
+//! the noise; a tracker's slow drift stays, as nothing here tells it from the sweep.
 //!
 //! Orientations are kept as tracked; the outline's alignment turns them afterwards.
 
 use nalgebra::{Isometry3, Matrix3, Vector3};
 use nirf_tof::Pose;
 
-/// Tukey's biweight constant, in robust standard deviations: residuals beyond it (a
-/// tracker's glitch) get no weight.
-const TUKEY_C: f64 = 4.685;
+/// The half window, in frames, that `share` of a scan of `frames` frames gives: at least 3,
+/// so that a quadratic has a frame to spare on each side; 0 when `share` is 0.
+pub fn half_window(share: f64, frames: usize) -> usize {
+    if share <= 0.0 {
+        return 0;
+    }
+    ((share * frames as f64).round() as usize).max(3)
+}
 
-/// Reweighting rounds after the plain least-squares fit.
-const ROBUST_ROUNDS: usize = 2;
-
-/// `poses` with each position replaced by a robust quadratic fit, in frame order, over the
-/// `half_window` frames on either side of it (fewer at the scan's ends). Frames are taken
-/// to be evenly spaced in time, as a sensor's fixed frame rate gives them. `half_window` 0,
-/// or fewer than four frames, keeps the poses as they are.
+/// `poses` with each position replaced by [`smoothed_position`] over the `half_window`
+/// frames on either side of it (fewer at the scan's ends). Frames are taken to be evenly
+/// spaced in time, as a sensor's fixed frame rate gives them. `half_window` 0, or fewer than
+/// four frames, keeps the poses as they are.
 pub fn smoothed_positions(poses: &[Pose], half_window: usize) -> Vec<Pose> {
     if half_window == 0 || poses.len() < 4 {
         return poses.to_vec();
     }
-    let positions: Vec<Vector3<f64>> = poses
-        .iter()
-        .map(|p| p.isometry().translation.vector)
-        .collect();
+    let raw: Vec<(usize, Vector3<f64>)> = poses.iter().map(Pose::position).enumerate().collect();
     poses
         .iter()
         .enumerate()
-        .map(|(i, pose)| {
-            let lo = i.saturating_sub(half_window);
-            let hi = (i + half_window + 1).min(poses.len());
-            let window: Vec<(f64, Vector3<f64>)> = (lo..hi)
-                .map(|j| ((j as f64 - i as f64) / half_window as f64, positions[j]))
-                .collect();
-            let smoothed = robust_quadratic_at_zero(&window).unwrap_or(positions[i]);
+        .map(|(k, pose)| {
+            let Some(position) = smoothed_position(&raw, k, half_window) else {
+                return *pose;
+            };
             let iso = pose.isometry();
-            Pose::from_isometry(&Isometry3::from_parts(smoothed.into(), iso.rotation))
+            Pose::from_isometry(&Isometry3::from_parts(position.into(), iso.rotation))
         })
         .collect()
 }
 
-/// The value at `t = 0` of a quadratic in `t` fitted to `points` (`(t, value)`), each axis
-/// on its own, reweighted [`ROBUST_ROUNDS`] times with Tukey's biweight of the residuals
-/// over their median absolute size; `None` when the fit is singular.
-fn robust_quadratic_at_zero(points: &[(f64, Vector3<f64>)]) -> Option<Vector3<f64>> {
-    let mut out = Vector3::zeros();
-    for axis in 0..3 {
-        let mut weights = vec![1.0; points.len()];
-        let mut coeffs = weighted_quadratic(points, axis, &weights)?;
-        for _ in 0..ROBUST_ROUNDS {
-            let residuals: Vec<f64> = points
-                .iter()
-                .map(|(t, p)| p[axis] - (coeffs[0] + coeffs[1] * t + coeffs[2] * t * t))
-                .collect();
-            let mut abs: Vec<f64> = residuals.iter().map(|r| r.abs()).collect();
-            abs.sort_by(f64::total_cmp);
-            let scale = 1.4826 * abs[abs.len() / 2];
-            if scale <= 1e-12 {
-                break;
-            }
-            for (w, r) in weights.iter_mut().zip(&residuals) {
-                let u = r / (TUKEY_C * scale);
-                *w = if u.abs() < 1.0 {
-                    (1.0 - u * u).powi(2)
-                } else {
-                    0.0
-                };
-            }
-            coeffs = weighted_quadratic(points, axis, &weights)?;
+/// The position at frame `k` of a robust local quadratic through the frames' `raw`
+/// positions within `half_window` frames (tricube weights in time, two rounds of bisquare
+/// weights against outliers); `None` with fewer than four frames in the window. `raw` is
+/// `(frame, position)` for the frames that have one, in any order.
+pub fn smoothed_position(
+    raw: &[(usize, Vector3<f64>)],
+    k: usize,
+    half_window: usize,
+) -> Option<Vector3<f64>> {
+    let near: Vec<(f64, Vector3<f64>, f64)> = raw
+        .iter()
+        .filter(|(j, _)| j.abs_diff(k) <= half_window)
+        .map(|(j, p)| {
+            let x = (*j as f64 - k as f64) / (half_window as f64 + 1.0);
+            (x, *p, (1.0 - x.abs().powi(3)).powi(3))
+        })
+        .collect();
+    if near.len() < 4 {
+        return None;
+    }
+    let mut robust = vec![1.0; near.len()];
+    let mut fit = Vector3::zeros();
+    for round in 0..3 {
+        // Weighted least squares for a + b x + c x^2 in each coordinate; the value at x = 0
+        // is a.
+        let mut m = Matrix3::zeros();
+        let mut rhs = Matrix3::zeros();
+        for ((x, p, w), r) in near.iter().zip(&robust) {
+            let basis = Vector3::new(1.0, *x, x * x);
+            m += basis * basis.transpose() * (w * r);
+            rhs += basis * p.transpose() * (w * r);
         }
-        out[axis] = coeffs[0];
+        let coef = m.try_inverse()? * rhs;
+        fit = coef.row(0).transpose();
+        if round == 2 {
+            break;
+        }
+        let residuals: Vec<f64> = near
+            .iter()
+            .map(|(x, p, _)| {
+                let basis = Vector3::new(1.0, *x, x * x);
+                (p - coef.transpose() * basis).norm()
+            })
+            .collect();
+        let mut sorted = residuals.clone();
+        sorted.sort_by(f64::total_cmp);
+        let scale = 6.0 * sorted[sorted.len() / 2].max(1e-6);
+        for (r, e) in robust.iter_mut().zip(&residuals) {
+            let u = (e / scale).min(1.0);
+            *r = (1.0 - u * u).powi(2);
+        }
     }
-    Some(out)
-}
-
-/// Weighted least-squares coefficients `[c0, c1, c2]` of `c0 + c1 t + c2 t^2` through one
-/// axis of `points`.
-fn weighted_quadratic(
-    points: &[(f64, Vector3<f64>)],
-    axis: usize,
-    weights: &[f64],
-) -> Option<[f64; 3]> {
-    let mut normal = Matrix3::<f64>::zeros();
-    let mut rhs = Vector3::<f64>::zeros();
-    for ((t, p), w) in points.iter().zip(weights) {
-        let basis = Vector3::new(1.0, *t, t * t);
-        normal += basis * basis.transpose() * *w;
-        rhs += basis * (p[axis] * w);
-    }
-    let c = normal.lu().solve(&rhs)?;
-    c.iter().all(|v| v.is_finite()).then(|| [c[0], c[1], c[2]])
+    Some(fit)
 }
 
 #[cfg(test)]
@@ -142,7 +142,7 @@ mod tests {
     fn white_position_noise_is_cut_to_under_half_and_orientations_are_kept() {
         let (truth, tracked) = sweep(120, 0.002, 7);
         let before = rms_error_mm(&tracked, &truth);
-        let smoothed = smoothed_positions(&tracked, 6);
+        let smoothed = smoothed_positions(&tracked, half_window(0.08, 120));
         let after = rms_error_mm(&smoothed, &truth);
         assert!((2.5..4.5).contains(&before), "tracked {before:.2} mm");
         assert!(
@@ -155,7 +155,7 @@ mod tests {
         // A smooth sweep without noise comes back as it was (a quadratic follows the arc
         // over a tenth of the scan to well under a tenth of a millimetre).
         let (clean, _) = sweep(120, 0.0, 7);
-        assert!(rms_error_mm(&smoothed_positions(&clean, 6), &clean) < 0.05);
+        assert!(rms_error_mm(&smoothed_positions(&clean, half_window(0.08, 120)), &clean) < 0.05);
     }
 
     #[test]
@@ -164,7 +164,7 @@ mod tests {
         let mut iso = tracked[30].isometry();
         iso.translation.vector += Vector3::new(0.05, -0.03, 0.02);
         tracked[30] = Pose::from_isometry(&iso);
-        let smoothed = smoothed_positions(&tracked, 6);
+        let smoothed = smoothed_positions(&tracked, half_window(0.08, 120));
         for (k, (s, t)) in smoothed.iter().zip(&truth).enumerate() {
             let off = (s.position() - t.position()).norm();
             // A quadratic follows the arc over the window to about a tenth of a millimetre.
@@ -174,6 +174,9 @@ mod tests {
 
     #[test]
     fn no_window_or_too_few_frames_keep_the_poses() {
+        assert_eq!(half_window(0.0, 120), 0);
+        assert_eq!(half_window(0.08, 120), 10);
+        assert_eq!(half_window(0.08, 20), 3);
         let (_, tracked) = sweep(60, 0.002, 5);
         assert_eq!(smoothed_positions(&tracked, 0), tracked);
         assert_eq!(smoothed_positions(&tracked[..3], 6), tracked[..3].to_vec());

@@ -61,10 +61,10 @@ pub struct SlabConfig {
     /// outline ([`crate::outline_align`]) before the slab is fitted for good; 0 keeps the
     /// poses as tracked.
     pub align_rounds: usize,
-    /// Tracked positions are smoothed over this many frames on either side
-    /// ([`crate::pose_smooth`]) where they are aligned
-    /// ([`crate::outline_align::aligned_poses`]); 0 keeps them as tracked.
-    pub smooth_half_window: usize,
+    /// Tracked positions are smoothed ([`crate::pose_smooth`]) where they are aligned
+    /// ([`crate::outline_align::aligned_poses`]), over this share of the scan's frames on
+    /// either side of each (at least 3 frames); 0 keeps them as tracked.
+    pub smooth_share: f64,
     /// The operator's prompt for where the screen is ([`ScreenPrompt`]); without one the
     /// screen is the dark region at each image's centre.
     #[serde(skip_serializing_if = "Option::is_none")]
@@ -81,7 +81,7 @@ impl Default for SlabConfig {
             front_m: 0.01,
             back_m: 0.04,
             align_rounds: 2,
-            smooth_half_window: 6,
+            smooth_share: 0.08,
             prompt: None,
         }
     }
