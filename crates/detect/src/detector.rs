@@ -82,6 +82,9 @@ pub struct DetectConfig {
     /// The plain panel the fine stage compares with lies this many cells from the
     /// suspicious point, along each screen axis.
     pub neighbour_offset_cells: f64,
+    /// A cell holds a camera only when at least this many of its time slots agree, besides
+    /// more than half of them ([`holds_camera`]).
+    pub min_agreeing_slots: usize,
 }
 
 impl Default for DetectConfig {
@@ -93,6 +96,7 @@ impl Default for DetectConfig {
             stages: Stages::default(),
             pose_offset_m: 0.005,
             neighbour_offset_cells: 0.5,
+            min_agreeing_slots: 3,
         }
     }
 }
@@ -288,6 +292,16 @@ pub fn ray_through(
     Some((profile, surface_t))
 }
 
+/// Whether a cell whose fine stage agrees in `agreeing` of its `slots` time slots holds a
+/// camera: more than half of them (the paper's vote), and at least
+/// `config.min_agreeing_slots`. The coarse stage marks cells seen in as few as 3 slots, and
+/// 2 of 3 is a majority that one bright rendering artefact at the screen's edge reaches:
+/// it raised the quick suite's MIX4 false alarms (cells with 3 slots, 2 agreeing, against
+/// 20 to 47 slots nearly all agreeing for the cameras).
+pub fn holds_camera(agreeing: usize, slots: usize, config: &DetectConfig) -> bool {
+    agreeing >= config.min_agreeing_slots && 2 * agreeing > slots
+}
+
 /// Traces the rays of every slot of `cell` (and of the plain panel beside it) and votes.
 fn fine_stage(
     cell: &SuspiciousCell,
@@ -364,7 +378,7 @@ fn fine_stage(
             !of_slot.is_empty() && 2 * yes > of_slot.len()
         })
         .collect();
-    let camera = 2 * agreeing_slots.len() > cell.slots.len();
+    let camera = holds_camera(agreeing_slots.len(), cell.slots.len(), config);
     CellVerdict {
         cell: cell.clone(),
         agreeing_slots,

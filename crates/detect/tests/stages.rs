@@ -353,3 +353,24 @@ fn stages_parse_and_unknown_ones_are_named() {
     assert!(e.to_string().contains("\"s3\""), "{e}");
     assert!(Stages::parse("").is_err());
 }
+
+#[test]
+fn a_cell_holds_a_camera_on_a_majority_of_at_least_three_agreeing_slots() {
+    use nirf_detect::detector::{DetectConfig, holds_camera};
+    let config = DetectConfig::default();
+    assert_eq!(config.min_agreeing_slots, 3);
+    // The paper's majority.
+    assert!(holds_camera(20, 39, &config));
+    assert!(!holds_camera(19, 39, &config));
+    assert!(!holds_camera(3, 6, &config));
+    assert!(holds_camera(3, 5, &config));
+    // A majority of a cell seen in 3 slots is 2 agreeing: not enough.
+    assert!(!holds_camera(2, 3, &config));
+    assert!(holds_camera(3, 3, &config));
+    // With the floor at 0 the vote is the paper's alone.
+    let paper = DetectConfig {
+        min_agreeing_slots: 0,
+        ..DetectConfig::default()
+    };
+    assert!(holds_camera(2, 3, &paper));
+}
