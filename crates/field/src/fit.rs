@@ -12,6 +12,7 @@ use crate::device::training_device;
 use crate::error::{FieldError, Result};
 use crate::pose_init::initial_poses;
 use crate::pose_refine::{PoseRefineConfig, refined_poses};
+use crate::pose_smooth::tracked_poses;
 use crate::scan::{FieldLayout, LayoutConfig, ScanData};
 use crate::screen_prompt::ScreenPrompt;
 use crate::slab::SlabConfig;
@@ -202,9 +203,10 @@ pub fn scan_name(bundle: &Bundle) -> String {
         .unwrap_or_else(|| bundle.location())
 }
 
-/// Every frame and pose of a bundle. A bundle without poses gets them from the screen's
-/// plane and outline in each frame ([`initial_poses`]), as training does; the report of
-/// that placement comes back with them.
+/// Every frame and pose of a bundle. A bundle's tracked poses come with their positions
+/// smoothed ([`tracked_poses`]), as training uses them; a bundle without poses gets them
+/// from the screen's plane and outline in each frame ([`initial_poses`]), as training does,
+/// and the report of that placement comes back with them.
 pub fn frames_and_poses(
     bundle: &Bundle,
 ) -> Result<(
@@ -218,7 +220,7 @@ pub fn frames_and_poses(
         .collect::<std::result::Result<Vec<_>, _>>()?;
     if m.has_poses() {
         let poses = m.frames.iter().filter_map(|f| f.pose).collect();
-        Ok((frames, poses, None))
+        Ok((frames, tracked_poses(poses, &SlabConfig::default()), None))
     } else {
         let (poses, report) = initial_poses(bundle.sensor(), &frames, &SlabConfig::default())
             .map_err(|e| match e {

@@ -17,7 +17,6 @@ use nirf_tof::frame::neighbours4;
 use nirf_tof::{PhaseFrame, Pose, SensorSpec};
 use serde::{Deserialize, Serialize};
 
-use crate::pose_smooth::{half_window, smoothed_positions};
 use crate::screen_prompt::{MaskSeed, ScreenHint};
 use crate::slab::{ScreenSlab, SlabConfig, screen_mask};
 
@@ -238,9 +237,8 @@ pub fn align_to_outline(
 }
 
 /// Finds the slab and aligns the poses to the screen's outline, `rounds` times: each round
-/// fits the slab with the current poses and aligns the original poses, their positions
-/// smoothed over `config.smooth_share` of the scan ([`smoothed_positions`]), to it.
-/// Returns the aligned poses, the slab fitted with them, and the last round's report.
+/// fits the slab with the current poses and aligns the original poses to it. Returns the
+/// aligned poses, the slab fitted with them, and the last round's report.
 pub fn aligned_poses(
     spec: &SensorSpec,
     frames: &[PhaseFrame],
@@ -252,7 +250,6 @@ pub fn aligned_poses(
     // by a pixel or two still seeds inside the same dark region.
     let seeds =
         ScreenHint::resolve(config.prompt.as_ref(), spec, frames, poses)?.seeds(spec, poses);
-    let poses = &smoothed_positions(poses, half_window(config.smooth_share, poses.len()));
     let mut current = poses.to_vec();
     let mut report = AlignReport::default();
     for _ in 0..rounds {

@@ -23,6 +23,13 @@ pub fn half_window(share: f64, frames: usize) -> usize {
     ((share * frames as f64).round() as usize).max(3)
 }
 
+/// The poses of a bundle that carries them, as training and detection use them: its
+/// tracked poses with their positions smoothed over `config.smooth_share` of the scan.
+pub fn tracked_poses(manifest_poses: Vec<Pose>, config: &crate::slab::SlabConfig) -> Vec<Pose> {
+    let window = half_window(config.smooth_share, manifest_poses.len());
+    smoothed_positions(&manifest_poses, window)
+}
+
 /// `poses` with each position replaced by [`smoothed_position`] over the `half_window`
 /// frames on either side of it (fewer at the scan's ends). Frames are taken to be evenly
 /// spaced in time, as a sensor's fixed frame rate gives them. `half_window` 0, or fewer than

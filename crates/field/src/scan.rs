@@ -12,6 +12,7 @@ use crate::error::{FieldError, Result};
 use crate::model::{FieldConfig, LobeConfig, SurfacePrior};
 use crate::outline_align::aligned_poses;
 use crate::pose_init::{InitReport, initial_poses};
+use crate::pose_smooth::tracked_poses;
 use crate::render::{GridPlacement, RayBatch, Sampling};
 use crate::slab::{ScreenSlab, SlabConfig};
 use crate::training::TrainingSet;
@@ -102,6 +103,7 @@ impl ScanData {
         let spec = bundle.sensor().clone();
         let (poses, pose_init) = if m.has_poses() {
             let poses: Vec<Pose> = m.frames.iter().filter_map(|f| f.pose).collect();
+            let poses = tracked_poses(poses, slab_config);
             if poses.len() != phase.len() {
                 return Err(FieldError::Data(format!(
                     "{}: {} of {} frames have a pose: a bundle gives every frame one or none",

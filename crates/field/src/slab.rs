@@ -61,9 +61,10 @@ pub struct SlabConfig {
     /// outline ([`crate::outline_align`]) before the slab is fitted for good; 0 keeps the
     /// poses as tracked.
     pub align_rounds: usize,
-    /// Tracked positions are smoothed ([`crate::pose_smooth`]) where they are aligned
-    /// ([`crate::outline_align::aligned_poses`]), over this share of the scan's frames on
-    /// either side of each (at least 3 frames); 0 keeps them as tracked.
+    /// A bundle's tracked positions are smoothed ([`crate::pose_smooth::tracked_poses`])
+    /// over this share of the scan's frames on either side of each (at least 3 frames)
+    /// before anything uses them; 0 keeps them as tracked. Poses found from the data are
+    /// smoothed as they are found ([`crate::pose_init`]).
     pub smooth_share: f64,
     /// The operator's prompt for where the screen is ([`ScreenPrompt`]); without one the
     /// screen is the dark region at each image's centre.
