@@ -219,8 +219,8 @@ pub fn frames_and_poses(
         .map(|k| bundle.read_phase_frame(k))
         .collect::<std::result::Result<Vec<_>, _>>()?;
     if m.has_poses() {
-        let poses = m.frames.iter().filter_map(|f| f.pose).collect();
-        Ok((frames, tracked_poses(poses, &SlabConfig::default()), None))
+        let poses: Vec<Pose> = m.frames.iter().filter_map(|f| f.pose).collect();
+        Ok((frames, tracked_poses(&poses, &SlabConfig::default()), None))
     } else {
         let (poses, report) = initial_poses(bundle.sensor(), &frames, &SlabConfig::default())
             .map_err(|e| match e {

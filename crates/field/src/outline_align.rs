@@ -246,12 +246,12 @@ pub fn aligned_poses(
     config: &SlabConfig,
     rounds: usize,
 ) -> crate::Result<(Vec<Pose>, ScreenSlab, AlignReport)> {
+    let mut current = poses.to_vec();
+    let mut report = AlignReport::default();
     // Each frame's region is sought where the prompt lands by the tracked pose: a pose off
     // by a pixel or two still seeds inside the same dark region.
     let seeds =
         ScreenHint::resolve(config.prompt.as_ref(), spec, frames, poses)?.seeds(spec, poses);
-    let mut current = poses.to_vec();
-    let mut report = AlignReport::default();
     for _ in 0..rounds {
         let slab = ScreenSlab::estimate_with_outline_poses(spec, frames, &current, poses, config)?;
         let m = config.margin_m;

@@ -25,9 +25,9 @@ pub fn half_window(share: f64, frames: usize) -> usize {
 
 /// The poses of a bundle that carries them, as training and detection use them: its
 /// tracked poses with their positions smoothed over `config.smooth_share` of the scan.
-pub fn tracked_poses(manifest_poses: Vec<Pose>, config: &crate::slab::SlabConfig) -> Vec<Pose> {
+pub fn tracked_poses(manifest_poses: &[Pose], config: &crate::slab::SlabConfig) -> Vec<Pose> {
     let window = half_window(config.smooth_share, manifest_poses.len());
-    smoothed_positions(&manifest_poses, window)
+    smoothed_positions(manifest_poses, window)
 }
 
 /// `poses` with each position replaced by [`smoothed_position`] over the `half_window`

@@ -103,7 +103,6 @@ impl ScanData {
         let spec = bundle.sensor().clone();
         let (poses, pose_init) = if m.has_poses() {
             let poses: Vec<Pose> = m.frames.iter().filter_map(|f| f.pose).collect();
-            let poses = tracked_poses(poses, slab_config);
             if poses.len() != phase.len() {
                 return Err(FieldError::Data(format!(
                     "{}: {} of {} frames have a pose: a bundle gives every frame one or none",
@@ -112,7 +111,7 @@ impl ScanData {
                     phase.len()
                 )));
             }
-            (poses, None)
+            (tracked_poses(&poses, slab_config), None)
         } else {
             let (poses, report) = initial_poses(&spec, &phase, slab_config)
                 .map_err(|e| FieldError::Data(format!("{}: {e}", bundle.location())))?;
