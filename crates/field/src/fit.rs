@@ -220,7 +220,12 @@ pub fn frames_and_poses(
         .collect::<std::result::Result<Vec<_>, _>>()?;
     if m.has_poses() {
         let poses: Vec<Pose> = m.frames.iter().filter_map(|f| f.pose).collect();
-        Ok((frames, tracked_poses(&poses, &SlabConfig::default()), None))
+        let times: Vec<f64> = m.frames.iter().map(|f| f.time_s).collect();
+        Ok((
+            frames,
+            tracked_poses(&poses, &times, &SlabConfig::default()),
+            None,
+        ))
     } else {
         let (poses, report) = initial_poses(bundle.sensor(), &frames, &SlabConfig::default())
             .map_err(|e| match e {

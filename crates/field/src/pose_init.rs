@@ -435,17 +435,17 @@ pub fn initial_poses(
         s.size = [s.size[0] * scale, s.size[1] * scale];
     }
     let size = [size[0] * scale, size[1] * scale];
-    let raw: Vec<(usize, Vector3<f64>)> = own
+    let raw: Vec<(f64, Vector3<f64>)> = own
         .iter()
         .enumerate()
-        .filter_map(|(k, s)| s.map(|s| (k, s.sensor_pose().position())))
+        .filter_map(|(k, s)| s.map(|s| (k as f64, s.sensor_pose().position())))
         .collect();
     let window = half_window(0.05, frames.len());
     let own: Vec<Option<Pose>> = own
         .iter()
         .enumerate()
         .map(|(k, s)| {
-            s.map(|s| match smoothed_position(&raw, k, window) {
+            s.map(|s| match smoothed_position(&raw, k as f64, window) {
                 Some(p) => looking_at_screen(&s, p),
                 None => s.sensor_pose(),
             })

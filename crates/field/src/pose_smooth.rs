@@ -24,26 +24,59 @@ pub fn half_window(share: f64, frames: usize) -> usize {
 }
 
 /// The poses of a bundle that carries them, as training and detection use them: its
-/// tracked poses with their positions smoothed over `config.smooth_share` of the scan.
-pub fn tracked_poses(manifest_poses: &[Pose], config: &crate::slab::SlabConfig) -> Vec<Pose> {
+/// tracked poses with their positions smoothed over `config.smooth_share` of the scan, in
+/// time: `times_s` are the frames' times (the manifest's `time_s`), so that where a device
+/// dropped frames the window still spans as long as its share of frames would.
+pub fn tracked_poses(
+    manifest_poses: &[Pose],
+    times_s: &[f64],
+    config: &crate::slab::SlabConfig,
+) -> Vec<Pose> {
     let window = half_window(config.smooth_share, manifest_poses.len());
-    smoothed_positions(manifest_poses, window)
+    smoothed_positions(
+        manifest_poses,
+        &frame_clock(times_s, manifest_poses.len()),
+        window,
+    )
 }
 
-/// `poses` with each position replaced by [`smoothed_position`] over the `half_window`
-/// frames on either side of it (fewer at the scan's ends). Frames are taken to be evenly
-/// spaced in time, as a sensor's fixed frame rate gives them. `half_window` 0, or fewer than
-/// four frames, keeps the poses as they are.
-pub fn smoothed_positions(poses: &[Pose], half_window: usize) -> Vec<Pose> {
-    if half_window == 0 || poses.len() < 4 {
+/// The frames' times counted in the scan's typical frame interval (the median of its
+/// intervals from one frame to the next), from the first frame: `0, 1, 2, ...` at a steady
+/// frame rate, with a jump of `k` where `k - 1` frames were dropped. The frame numbers
+/// when there are not `frames` times or they do not advance (a bundle that gives every
+/// frame one time).
+pub fn frame_clock(times_s: &[f64], frames: usize) -> Vec<f64> {
+    let numbers = || (0..frames).map(|k| k as f64).collect();
+    if times_s.len() != frames || frames < 2 {
+        return numbers();
+    }
+    let mut steps: Vec<f64> = times_s.windows(2).map(|w| w[1] - w[0]).collect();
+    steps.sort_by(f64::total_cmp);
+    let typical = steps[steps.len() / 2];
+    if !(typical.is_finite() && typical > 0.0) || steps[0] < 0.0 {
+        return numbers();
+    }
+    times_s.iter().map(|t| (t - times_s[0]) / typical).collect()
+}
+
+/// `poses` with each position replaced by [`smoothed_position`] over the frames within
+/// `half_window` on either side of it on `clock` (fewer at the scan's ends): the frames'
+/// times in frame intervals ([`frame_clock`]). `half_window` 0, fewer than four frames, or
+/// a clock of another length keeps the poses as they are.
+pub fn smoothed_positions(poses: &[Pose], clock: &[f64], half_window: usize) -> Vec<Pose> {
+    if half_window == 0 || poses.len() < 4 || clock.len() != poses.len() {
         return poses.to_vec();
     }
-    let raw: Vec<(usize, Vector3<f64>)> = poses.iter().map(Pose::position).enumerate().collect();
+    let raw: Vec<(f64, Vector3<f64>)> = clock
+        .iter()
+        .copied()
+        .zip(poses.iter().map(Pose::position))
+        .collect();
     poses
         .iter()
-        .enumerate()
-        .map(|(k, pose)| {
-            let Some(position) = smoothed_position(&raw, k, half_window) else {
+        .zip(clock)
+        .map(|(pose, &at)| {
+            let Some(position) = smoothed_position(&raw, at, half_window) else {
                 return *pose;
             };
             let iso = pose.isometry();
@@ -52,20 +85,24 @@ pub fn smoothed_positions(poses: &[Pose], half_window: usize) -> Vec<Pose> {
         .collect()
 }
 
-/// The position at frame `k` of a robust local quadratic through the frames' `raw`
-/// positions within `half_window` frames (tricube weights in time, two rounds of bisquare
+/// The position at time `at` of a robust local quadratic through the frames' `raw`
+/// positions within `half_window` of it (tricube weights in time, two rounds of bisquare
 /// weights against outliers); `None` with fewer than four frames in the window. `raw` is
-/// `(frame, position)` for the frames that have one, in any order.
+/// `(time, position)` for the frames that have one, in any order, with time counted in
+/// frame intervals ([`frame_clock`]; frame numbers at a steady rate).
 pub fn smoothed_position(
-    raw: &[(usize, Vector3<f64>)],
-    k: usize,
+    raw: &[(f64, Vector3<f64>)],
+    at: f64,
     half_window: usize,
 ) -> Option<Vector3<f64>> {
+    let reach = half_window as f64;
     let near: Vec<(f64, Vector3<f64>, f64)> = raw
         .iter()
-        .filter(|(j, _)| j.abs_diff(k) <= half_window)
-        .map(|(j, p)| {
-            let x = (*j as f64 - k as f64) / (half_window as f64 + 1.0);
+        // Half a frame of slack: at a steady rate the window holds exactly the frames within
+        // `half_window` frames, whatever the rounding of their times.
+        .filter(|(t, _)| (t - at).abs() <= reach + 0.5)
+        .map(|(t, p)| {
+            let x = ((t - at) / (reach + 1.0)).clamp(-1.0, 1.0);
             (x, *p, (1.0 - x.abs().powi(3)).powi(3))
         })
         .collect();
@@ -149,7 +186,7 @@ mod tests {
     fn white_position_noise_is_cut_to_under_half_and_orientations_are_kept() {
         let (truth, tracked) = sweep(120, 0.002, 7);
         let before = rms_error_mm(&tracked, &truth);
-        let smoothed = smoothed_positions(&tracked, half_window(0.08, 120));
+        let smoothed = smoothed_positions(&tracked, &frame_clock(&[], 120), half_window(0.08, 120));
         let after = rms_error_mm(&smoothed, &truth);
         assert!((2.5..4.5).contains(&before), "tracked {before:.2} mm");
         assert!(
@@ -162,7 +199,12 @@ mod tests {
         // A smooth sweep without noise comes back as it was (a quadratic follows the arc
         // over a tenth of the scan to well under a tenth of a millimetre).
         let (clean, _) = sweep(120, 0.0, 7);
-        assert!(rms_error_mm(&smoothed_positions(&clean, half_window(0.08, 120)), &clean) < 0.05);
+        assert!(
+            rms_error_mm(
+                &smoothed_positions(&clean, &frame_clock(&[], 120), half_window(0.08, 120)),
+                &clean
+            ) < 0.05
+        );
     }
 
     #[test]
@@ -171,7 +213,7 @@ mod tests {
         let mut iso = tracked[30].isometry();
         iso.translation.vector += Vector3::new(0.05, -0.03, 0.02);
         tracked[30] = Pose::from_isometry(&iso);
-        let smoothed = smoothed_positions(&tracked, half_window(0.08, 120));
+        let smoothed = smoothed_positions(&tracked, &frame_clock(&[], 60), half_window(0.08, 120));
         for (k, (s, t)) in smoothed.iter().zip(&truth).enumerate() {
             let off = (s.position() - t.position()).norm();
             // A quadratic follows the arc over the window to about a tenth of a millimetre.
@@ -180,12 +222,47 @@ mod tests {
     }
 
     #[test]
+    fn dropped_frames_are_smoothed_in_time_not_in_frame_order() {
+        // A sensor swept at 0.2 m/s, 10 frames a second, that dropped 2 s of frames (20)
+        // after its 40th: a straight line in time, a step in frame order.
+        let times: Vec<f64> = (0..100)
+            .map(|k| 0.1 * k as f64 + if k >= 40 { 2.0 } else { 0.0 })
+            .collect();
+        let truth: Vec<Pose> = times
+            .iter()
+            .map(|&t| Pose::at([-0.4 + 0.2 * t, 0.0, -0.6]))
+            .collect();
+        let clock = frame_clock(&times, truth.len());
+        assert!((clock[39] - 39.0).abs() < 1e-9 && (clock[40] - 60.0).abs() < 1e-9);
+        let window = half_window(0.08, truth.len());
+        let worst_mm = |smoothed: &[Pose]| {
+            smoothed
+                .iter()
+                .zip(&truth)
+                .map(|(s, t)| 1000.0 * (s.position() - t.position()).norm())
+                .fold(0.0, f64::max)
+        };
+        let in_time = worst_mm(&smoothed_positions(&truth, &clock, window));
+        assert!(in_time < 1e-6, "{in_time} mm");
+        // In frame order the quadratic bends across the gap by millimetres.
+        let in_order = worst_mm(&smoothed_positions(&truth, &frame_clock(&[], 100), window));
+        assert!(in_order > 5.0, "{in_order} mm");
+        // Times that do not advance fall back to frame numbers.
+        assert_eq!(frame_clock(&[1.5; 4], 4), vec![0.0, 1.0, 2.0, 3.0]);
+    }
+
+    #[test]
     fn no_window_or_too_few_frames_keep_the_poses() {
         assert_eq!(half_window(0.0, 120), 0);
         assert_eq!(half_window(0.08, 120), 10);
         assert_eq!(half_window(0.08, 20), 3);
         let (_, tracked) = sweep(60, 0.002, 5);
-        assert_eq!(smoothed_positions(&tracked, 0), tracked);
-        assert_eq!(smoothed_positions(&tracked[..3], 6), tracked[..3].to_vec());
+        let clock = frame_clock(&[], 60);
+        assert_eq!(smoothed_positions(&tracked, &clock, 0), tracked);
+        assert_eq!(
+            smoothed_positions(&tracked[..3], &clock[..3], 6),
+            tracked[..3].to_vec()
+        );
+        assert_eq!(smoothed_positions(&tracked, &clock[..59], 6), tracked);
     }
 }

@@ -111,7 +111,8 @@ impl ScanData {
                     phase.len()
                 )));
             }
-            (tracked_poses(&poses, slab_config), None)
+            let times: Vec<f64> = m.frames.iter().map(|f| f.time_s).collect();
+            (tracked_poses(&poses, &times, slab_config), None)
         } else {
             let (poses, report) = initial_poses(&spec, &phase, slab_config)
                 .map_err(|e| FieldError::Data(format!("{}: {e}", bundle.location())))?;
