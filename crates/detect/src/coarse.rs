@@ -40,7 +40,7 @@ pub struct View {
 
 /// Settings of the coarse stage.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(default)]
+#[serde(default, deny_unknown_fields)]
 pub struct CoarseConfig {
     /// Half-size of the neighbourhood whose median is the plain panel, pixels.
     pub window_px: usize,

@@ -65,7 +65,7 @@ impl Stages {
 
 /// Settings of the detector.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(default)]
+#[serde(default, deny_unknown_fields)]
 pub struct DetectConfig {
     /// Screen finding.
     pub screen: ScreenConfig,

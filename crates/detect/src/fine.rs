@@ -22,7 +22,7 @@ use serde::{Deserialize, Serialize};
 
 /// Thresholds of the pattern test.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(default)]
+#[serde(default, deny_unknown_fields)]
 pub struct PatternConfig {
     /// How far from the expected surface crossing the surface peak may sit, metres.
     pub surface_tolerance_m: f64,

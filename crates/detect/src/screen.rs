@@ -22,7 +22,7 @@ use crate::homography::Homography;
 
 /// How the screen and its grid are found.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(default)]
+#[serde(default, deny_unknown_fields)]
 pub struct ScreenConfig {
     /// How the plane and outline are found.
     pub slab: SlabConfig,

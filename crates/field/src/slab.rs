@@ -41,7 +41,7 @@ pub struct ScreenSlab {
 
 /// How the slab is found.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(default)]
+#[serde(default, deny_unknown_fields)]
 pub struct SlabConfig {
     /// Half-size of the central window whose amplitude is the screen's level, pixels.
     pub centre_window_px: u32,

@@ -1,7 +1,7 @@
 //! `nirf detect`: find hidden cameras in a scan, with NIRF's two stages or LAPD's combined
 //! filter.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use anyhow::{Context, bail};
@@ -67,8 +67,26 @@ pub struct DetectArgs {
     /// suspicious cells, every ray's verdict) as JSON to this file.
     #[arg(long)]
     trace: Option<PathBuf>,
+    /// A TOML file whose `[detect]` section sets the detector's thresholds (its fields as
+    /// `nirf_detect::DetectConfig` names them: `[detect.pattern] min_contrast = 1.3`);
+    /// `NIRF__DETECT__...` variables override it, and `--stages` and the prompt flags
+    /// override both.
+    #[arg(long)]
+    config: Option<PathBuf>,
     #[command(flatten)]
     prompt: PromptArgs,
+}
+
+/// The detector's settings: its defaults, then the `[detect]` section of `file`, then the
+/// `NIRF__DETECT__` variables among `env`. An unknown key or a value of the wrong type is an
+/// error naming the file key or variable.
+pub fn load_detect_config(
+    file: Option<&Path>,
+    env: impl IntoIterator<Item = (String, String)>,
+) -> anyhow::Result<DetectConfig> {
+    nirf_settings::Layers::new(&[("detect", "")])
+        .load(file, env, &[])
+        .context("loading the detector's settings")
 }
 
 /// Reads every frame and pose of a bundle. A bundle without poses gets them from the
@@ -155,12 +173,13 @@ pub fn run(args: DetectArgs) -> anyhow::Result<()> {
         .with_context(|| format!("opening bundle {}", args.bundle.display()))?;
     let spec = bundle.sensor().clone();
     let (frames, poses) = read_scan(&bundle)?;
-    let prompt = args.prompt.prompt(frames.len())?;
     let mut config = DetectConfig {
         stages: Stages::parse(&args.stages).context("--stages")?,
-        ..DetectConfig::default()
+        ..load_detect_config(args.config.as_deref(), std::env::vars())?
     };
-    config.screen.slab.prompt = prompt.clone();
+    if let Some(prompt) = args.prompt.prompt(frames.len())? {
+        config.screen.slab.prompt = Some(prompt);
+    }
     if args.report.is_some() && args.method != Method::Nirf {
         bail!("--report draws NIRF's stages: it needs --method nirf");
     }
@@ -185,7 +204,7 @@ pub fn run(args: DetectArgs) -> anyhow::Result<()> {
                         device: args.device.clone(),
                         batch_rays: args.batch_rays,
                         max_cells: args.max_cells,
-                        prompt,
+                        prompt: config.screen.slab.prompt.clone(),
                         ..nirf_field::fit::FitSettings::with_iters(args.iters)
                     },
                     progress: true,

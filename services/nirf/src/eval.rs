@@ -19,7 +19,7 @@ use nirf_tof::truth::{Detections, Truth};
 use nirf_tof::{Bundle, SimulationConfig, Simulator};
 use serde::{Deserialize, Serialize};
 
-use crate::detect::{baseline_detections, read_scan};
+use crate::detect::{baseline_detections, load_detect_config, read_scan};
 use crate::train::{FitSettings, fit};
 
 /// Which methods run.
@@ -47,6 +47,17 @@ pub struct EvalArgs {
     /// no-camera, field-study.
     #[arg(long = "group")]
     groups: Vec<String>,
+    /// Only the row with this name within those groups (repeatable), as `table.md` names it:
+    /// `fold4`, `wall concrete`, `550 lux`, `without S1`, ...
+    #[arg(long = "row")]
+    rows: Vec<String>,
+    /// A TOML file whose `[detect]` section sets the detector's thresholds, as for
+    /// `nirf detect --config` (with the `NIRF__DETECT__...` variables over it). Records keep
+    /// a digest of the settings when they are not the defaults; fields are trained without
+    /// them, so a run with other thresholds on the same `--out` re-uses its fields (use
+    /// another `--out` for the records, and copy `fields/` there).
+    #[arg(long)]
+    config: Option<PathBuf>,
     /// Which methods.
     #[arg(long, value_enum, default_value = "both")]
     method: Methods,
@@ -99,6 +110,9 @@ struct RunSettings {
     /// NIRF's stages on rows other than the ablation's.
     stages: String,
     exact_poses: bool,
+    /// A digest of the detector's settings when they are not its defaults.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    detect: Option<String>,
 }
 
 impl RunSettings {
@@ -115,12 +129,41 @@ impl RunSettings {
                 self.exact_poses.to_string(),
                 other.exact_poses.to_string(),
             ),
+            (
+                "detector settings",
+                self.detect.clone().unwrap_or_else(|| "defaults".into()),
+                other.detect.clone().unwrap_or_else(|| "defaults".into()),
+            ),
         ];
         pairs
             .into_iter()
             .find(|(_, a, b)| a != b)
             .map(|(name, a, b)| format!("{name} {a}, this run's {b}"))
     }
+}
+
+/// The rows of `rows` named in `names` (compared without regard to case), in the suite's
+/// order; all of them when `names` is empty. A name that matches no row is an error that
+/// lists the rows there are.
+fn select_rows(rows: Vec<Condition>, names: &[String]) -> anyhow::Result<Vec<Condition>> {
+    if names.is_empty() {
+        return Ok(rows);
+    }
+    let matches = |row: &Condition, name: &str| row.name.eq_ignore_ascii_case(name.trim());
+    if let Some(unknown) = names.iter().find(|n| !rows.iter().any(|r| matches(r, n))) {
+        let known: Vec<String> = rows
+            .iter()
+            .map(|r| format!("{} ({})", r.name, r.group.name()))
+            .collect();
+        bail!(
+            "--row {unknown:?}: no such row in the chosen groups; the rows are: {}",
+            known.join(", ")
+        );
+    }
+    Ok(rows
+        .into_iter()
+        .filter(|r| names.iter().any(|n| matches(r, n)))
+        .collect())
 }
 
 /// Share `index` of `count` of a plan.
@@ -278,6 +321,7 @@ fn cache_key(parts: &[&str]) -> String {
 /// the truth is not read here.
 fn run_method(
     method: Method,
+    base: &DetectConfig,
     condition: &Condition,
     bundle: &Bundle,
     settings: &FitSettings,
@@ -288,7 +332,7 @@ fn run_method(
     let (frames, poses) = read_scan(bundle)?;
     let config = DetectConfig {
         stages: condition.stages,
-        ..DetectConfig::default()
+        ..base.clone()
     };
     match method {
         Method::CombinedFilter => Ok((
@@ -348,16 +392,23 @@ pub fn run(args: EvalArgs) -> anyhow::Result<()> {
         progress: false,
     };
     let stages = Stages::parse(&args.stages).context("--stages")?;
-    let rows: Vec<Condition> = groups
-        .iter()
-        .flat_map(|g| conditions(*g))
-        .map(|mut c| {
-            if c.group != Group::Ablation {
-                c.stages = stages;
-            }
-            c
-        })
-        .collect();
+    let detect_config = load_detect_config(args.config.as_deref(), std::env::vars())?;
+    let detect_digest = (detect_config != DetectConfig::default())
+        .then(|| serde_json::to_string(&detect_config).map(|j| cache_key(&[&j])))
+        .transpose()
+        .context("describing the detector's settings")?;
+    let rows: Vec<Condition> = select_rows(
+        groups.iter().flat_map(|g| conditions(*g)).collect(),
+        &args.rows,
+    )?
+    .into_iter()
+    .map(|mut c| {
+        if c.group != Group::Ablation {
+            c.stages = stages;
+        }
+        c
+    })
+    .collect();
     let shard = match &args.shard {
         Some(text) => Shard::parse(text)?,
         None => Shard { index: 0, count: 1 },
@@ -369,6 +420,7 @@ pub fn run(args: EvalArgs) -> anyhow::Result<()> {
         iters,
         stages: args.stages.clone(),
         exact_poses: args.exact_poses,
+        detect: detect_digest,
     };
     let scans_dir = args.out.join("scans");
     std::fs::create_dir_all(&scans_dir)
@@ -481,7 +533,13 @@ pub fn run(args: EvalArgs) -> anyhow::Result<()> {
             // A scan the detector cannot handle (no screen found, say) raises nothing; the
             // suite records why and goes on.
             let (detections, mut fine, error) = match run_method(
-                method, row, &bundle, &settings, &device, field,
+                method,
+                &detect_config,
+                row,
+                &bundle,
+                &settings,
+                &device,
+                field,
             ) {
                 Ok((d, fine)) => (d, fine, None),
                 Err(e) => {
@@ -541,10 +599,11 @@ pub fn run(args: EvalArgs) -> anyhow::Result<()> {
     std::fs::write(
         &table_path,
         format!(
-            "# nirf eval{}\n\n{scans} scans per row, {frames} frames, {iters} training steps, NIRF stages {}, {} poses, seeds from {}; {} of {planned} records ({ran} run by this process in {:.0} s){}.\n\n{table}",
+            "# nirf eval{}\n\n{scans} scans per row, {frames} frames, {iters} training steps, NIRF stages {}, {} poses, detector settings {}, seeds from {}; {} of {planned} records ({ran} run by this process in {:.0} s){}.\n\n{table}",
             if args.quick { " --quick" } else { "" },
             args.stages,
             if args.exact_poses { "exact" } else { "tracked" },
+            run_settings.detect.as_deref().unwrap_or("default"),
             args.seed,
             outcomes.len(),
             start.elapsed().as_secs_f64(),
@@ -598,4 +657,69 @@ fn no_detections() -> Detections {
 fn write_json(path: &Path, value: &impl Serialize) -> anyhow::Result<()> {
     std::fs::write(path, serde_json::to_string_pretty(value)?)
         .with_context(|| format!("writing {}", path.display()))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn names(rows: &[Condition]) -> Vec<String> {
+        rows.iter().map(|r| r.name.clone()).collect()
+    }
+
+    #[test]
+    fn rows_are_chosen_by_name_in_the_suites_order() {
+        let panels = conditions(Group::Panels);
+        let all = names(&panels);
+        assert_eq!(
+            names(&select_rows(panels.clone(), &[]).expect("no filter")),
+            all
+        );
+        // Case and spaces around the name do not matter; the suite's order is kept.
+        let chosen =
+            select_rows(panels.clone(), &[" FOLD4 ".into(), "axon20".into()]).expect("known rows");
+        let want: Vec<String> = all
+            .iter()
+            .filter(|n| *n == "fold4" || *n == "axon20")
+            .cloned()
+            .collect();
+        assert_eq!(names(&chosen), want);
+        assert_eq!(want.len(), 2);
+    }
+
+    #[test]
+    fn records_of_other_detector_settings_are_told_apart_and_old_records_read_as_defaults() {
+        let run = RunSettings {
+            version: "0.1.0".into(),
+            quick: true,
+            frames: 60,
+            iters: 150,
+            stages: "s1,s2".into(),
+            exact_poses: false,
+            detect: None,
+        };
+        assert_eq!(run.difference(&run.clone()), None);
+        let tuned = RunSettings {
+            detect: Some("0123abcd".into()),
+            ..run.clone()
+        };
+        assert_eq!(
+            run.difference(&tuned).as_deref(),
+            Some("detector settings defaults, this run's 0123abcd")
+        );
+        // A record written before the setting existed has no such key: the defaults.
+        let old = r#"{"version":"0.1.0","quick":true,"frames":60,"iters":150,"stages":"s1,s2","exact_poses":false}"#;
+        let read: RunSettings = serde_json::from_str(old).expect("an old record's settings");
+        assert_eq!(read.difference(&run), None);
+        assert!(read.difference(&tuned).is_some());
+    }
+
+    #[test]
+    fn an_unknown_row_names_itself_and_the_rows_there_are() {
+        let error = select_rows(conditions(Group::Panels), &["fold5".into()])
+            .expect_err("no such row")
+            .to_string();
+        assert!(error.contains("\"fold5\""), "{error}");
+        assert!(error.contains("fold4 (panels)"), "{error}");
+    }
 }

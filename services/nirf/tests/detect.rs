@@ -144,6 +144,52 @@ fn the_coarse_stage_puts_a_detection_on_the_hidden_camera_of_a_phone_scan() {
 }
 
 #[test]
+fn the_detectors_thresholds_come_from_a_settings_file_and_a_mistyped_key_is_refused() {
+    let dir = tempfile::tempdir().expect("tmp");
+    let scan = simulate(dir.path(), "scan", "1", "1", "120");
+    let cameras = |extra: &[&str], env: &[(&str, &str)]| -> usize {
+        let mut args = vec!["detect", &scan, "--stages", "s1", "--json"];
+        args.extend_from_slice(extra);
+        let out = std::process::Command::new(env!("CARGO_BIN_EXE_nirf"))
+            .args(&args)
+            .env("RUST_LOG", "warn")
+            .envs(env.iter().copied())
+            .output()
+            .expect("nirf runs");
+        assert!(out.status.success(), "{}", text(&out));
+        let found: serde_json::Value = serde_json::from_slice(&out.stdout).expect("JSON");
+        found["cameras"].as_array().expect("list").len()
+    };
+    assert!(cameras(&[], &[]) >= 1);
+    // A cell must now be seen in more slots than the scan has: nothing is suspicious.
+    let strict = dir.path().join("strict.toml");
+    std::fs::write(&strict, "[detect.coarse]\nmin_slots = 1000\n").expect("write");
+    let strict_arg = strict.to_str().expect("utf-8");
+    assert_eq!(cameras(&["--config", strict_arg], &[]), 0);
+    // The variable overrides the file.
+    assert!(
+        cameras(
+            &["--config", strict_arg],
+            &[("NIRF__DETECT__COARSE__MIN_SLOTS", "3")]
+        ) >= 1
+    );
+    assert_eq!(
+        cameras(&[], &[("NIRF__DETECT__COARSE__MIN_SLOTS", "1000")]),
+        0
+    );
+    // A key the detector does not have is an error naming it and the file, not ignored.
+    let typo = dir.path().join("typo.toml");
+    std::fs::write(&typo, "[detect.pattern]\nmin_contrst = 2.0\n").expect("write");
+    let out = nirf(&["detect", &scan, "--config", typo.to_str().expect("utf-8")]);
+    assert!(!out.status.success());
+    let message = text(&out);
+    assert!(
+        message.contains("min_contrst") && message.contains("typo.toml"),
+        "{message}"
+    );
+}
+
+#[test]
 fn four_corners_find_the_screen_on_a_steel_wall_where_the_finder_alone_cannot() {
     let dir = tempfile::tempdir().expect("tmp");
     let scan = simulate_with(
