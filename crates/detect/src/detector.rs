@@ -85,6 +85,9 @@ pub struct DetectConfig {
     /// A cell holds a camera only when at least this many of its time slots agree, besides
     /// more than half of them ([`holds_camera`]).
     pub min_agreeing_slots: usize,
+    /// And at least this share of the scan's frames (rounded up): a longer scan sees every
+    /// cell, a noisy one too, in more slots. 0.05 is 3 slots of 60 frames, 6 of 120.
+    pub min_agreeing_share: f64,
 }
 
 impl Default for DetectConfig {
@@ -97,6 +100,7 @@ impl Default for DetectConfig {
             pose_offset_m: 0.005,
             neighbour_offset_cells: 0.5,
             min_agreeing_slots: 3,
+            min_agreeing_share: 0.05,
         }
     }
 }
@@ -292,14 +296,23 @@ pub fn ray_through(
     Some((profile, surface_t))
 }
 
-/// Whether a cell whose fine stage agrees in `agreeing` of its `slots` time slots holds a
-/// camera: more than half of them (the paper's vote), and at least
-/// `config.min_agreeing_slots`. The coarse stage marks cells seen in as few as 3 slots, and
-/// 2 of 3 is a majority that one bright rendering artefact at the screen's edge reaches:
-/// it raised the quick suite's MIX4 false alarms (cells with 3 slots, 2 agreeing, against
-/// 20 to 47 slots nearly all agreeing for the cameras).
-pub fn holds_camera(agreeing: usize, slots: usize, config: &DetectConfig) -> bool {
-    agreeing >= config.min_agreeing_slots && 2 * agreeing > slots
+/// Whether a cell whose fine stage agrees in `agreeing` of its `slots` time slots, in a
+/// scan of `frames` frames, holds a camera: more than half of them (the paper's vote), and
+/// at least `config.min_agreeing_slots` and `config.min_agreeing_share` of the frames. The
+/// coarse stage marks cells seen in as few as 3 slots, and a few slots' majority is what one
+/// bright rendering artefact at the screen's edge reaches: it raised the quick suite's MIX4
+/// false alarms (cells with 3 slots, 2 agreeing) and the full settings' Fold4 ones (3 of 4
+/// and 3 of 5 slots in 120 frames), against 20 to 76 slots nearly all agreeing for the
+/// cameras.
+pub fn holds_camera(agreeing: usize, slots: usize, frames: usize, config: &DetectConfig) -> bool {
+    // Rounded up, less a hair so that an exact product is not pushed up by rounding.
+    let share = (config.min_agreeing_share * frames as f64 - 1e-9).ceil();
+    let floor = if share.is_finite() && share > 0.0 {
+        config.min_agreeing_slots.max(share as usize)
+    } else {
+        config.min_agreeing_slots
+    };
+    agreeing >= floor && 2 * agreeing > slots
 }
 
 /// Traces the rays of every slot of `cell` (and of the plain panel beside it) and votes.
@@ -378,7 +391,7 @@ fn fine_stage(
             !of_slot.is_empty() && 2 * yes > of_slot.len()
         })
         .collect();
-    let camera = holds_camera(agreeing_slots.len(), cell.slots.len(), config);
+    let camera = holds_camera(agreeing_slots.len(), cell.slots.len(), frames, config);
     CellVerdict {
         cell: cell.clone(),
         agreeing_slots,

@@ -355,22 +355,31 @@ fn stages_parse_and_unknown_ones_are_named() {
 }
 
 #[test]
-fn a_cell_holds_a_camera_on_a_majority_of_at_least_three_agreeing_slots() {
+fn a_cell_holds_a_camera_on_a_majority_of_at_least_three_agreeing_slots_and_a_share_of_the_scan() {
     use nirf_detect::detector::{DetectConfig, holds_camera};
     let config = DetectConfig::default();
     assert_eq!(config.min_agreeing_slots, 3);
-    // The paper's majority.
-    assert!(holds_camera(20, 39, &config));
-    assert!(!holds_camera(19, 39, &config));
-    assert!(!holds_camera(3, 6, &config));
-    assert!(holds_camera(3, 5, &config));
+    // The paper's majority, in a 60-frame scan (the floor is 3 slots).
+    assert!(holds_camera(20, 39, 60, &config));
+    assert!(!holds_camera(19, 39, 60, &config));
+    assert!(!holds_camera(3, 6, 60, &config));
+    assert!(holds_camera(3, 5, 60, &config));
     // A majority of a cell seen in 3 slots is 2 agreeing: not enough.
-    assert!(!holds_camera(2, 3, &config));
-    assert!(holds_camera(3, 3, &config));
-    // With the floor at 0 the vote is the paper's alone.
+    assert!(!holds_camera(2, 3, 60, &config));
+    assert!(holds_camera(3, 3, 60, &config));
+    // In 120 frames the floor is 5% of them, 6 slots: 3 of 4 or 5 is not enough.
+    assert!(!holds_camera(3, 4, 120, &config));
+    assert!(!holds_camera(5, 5, 120, &config));
+    assert!(holds_camera(6, 8, 120, &config));
+    // 5% of 61 frames is 3.05: rounded up, 4.
+    assert!(!holds_camera(3, 3, 61, &config));
+    assert!(holds_camera(4, 4, 61, &config));
+    // With both floors at 0 the vote is the paper's alone.
     let paper = DetectConfig {
         min_agreeing_slots: 0,
+        min_agreeing_share: 0.0,
         ..DetectConfig::default()
     };
-    assert!(holds_camera(2, 3, &paper));
+    assert!(holds_camera(2, 3, 120, &paper));
+    assert!(!holds_camera(2, 4, 120, &paper));
 }
