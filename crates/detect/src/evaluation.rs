@@ -10,7 +10,7 @@ use serde::{Deserialize, Serialize};
 use crate::detector::{CellVerdict, Stages};
 use crate::error::{DetectError, Result};
 use crate::grid::Cell;
-use crate::score::{Rate, ScanScore, nearest_camera_m};
+use crate::score::{Rate, ScanScore, match_radius_m, nearest_camera_m};
 use nirf_tof::truth::Truth;
 
 /// A group of rows (one of the paper's figures).
@@ -257,6 +257,10 @@ pub struct FineCellRecord {
     /// On-screen distance to the nearest true camera, millimetres; filled in by scoring,
     /// after detection (`None` for a scan without cameras).
     pub nearest_camera_mm: Option<f64>,
+    /// The scan's match radius, millimetres; filled in by scoring with the distance
+    /// (`None` in records written before it was kept: they are read with a phone's 8 mm).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub match_radius_mm: Option<f64>,
 }
 
 impl FineCellRecord {
@@ -284,13 +288,123 @@ impl FineCellRecord {
             camera: verdict.camera,
             contrast_quartiles: [quantile(0.25), quantile(0.5), quantile(0.75)],
             nearest_camera_mm: None,
+            match_radius_mm: None,
         }
     }
 
-    /// Fills in the distance to the nearest true camera.
+    /// Fills in the distance to the nearest true camera and the scan's match radius.
     pub fn label(&mut self, truth: &Truth) {
         self.nearest_camera_mm = nearest_camera_m(self.uv, truth).map(|d| d * 1e3);
+        self.match_radius_mm = Some(match_radius_m(truth.screen_diagonal_m()) * 1e3);
     }
+
+    /// Whether the cell lies within the match radius of a true camera (once labelled).
+    pub fn on_camera(&self) -> bool {
+        let radius = self.match_radius_mm.unwrap_or(PHONE_MATCH_RADIUS_MM);
+        self.nearest_camera_mm.is_some_and(|d| d <= radius)
+    }
+}
+
+/// The match radius on a phone, millimetres ([`match_radius_m`]'s floor).
+const PHONE_MATCH_RADIUS_MM: f64 = 8.0;
+
+/// How the fine stage's ray contrast sat against its threshold in one row: the suspicious
+/// cells on a camera and the others, each cell by the median contrast of its rays (its
+/// `contrast_quartiles[1]`). The nearer the cameras' lowest comes to the others' highest,
+/// the less room the threshold ([`crate::fine::PatternConfig::min_contrast`]) has.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ContrastMargin {
+    /// Its group.
+    pub group: Group,
+    /// Its row.
+    pub condition: String,
+    /// Suspicious cells within the match radius of a true camera, with rays traced.
+    pub camera_cells: u32,
+    /// The lowest of their median contrasts (`None` without such cells).
+    pub camera_lowest: Option<f64>,
+    /// The median of their median contrasts.
+    pub camera_median: Option<f64>,
+    /// Suspicious cells off every camera, with rays traced.
+    pub other_cells: u32,
+    /// The highest of their median contrasts.
+    pub other_highest: Option<f64>,
+    /// The median of their median contrasts.
+    pub other_median: Option<f64>,
+}
+
+/// The contrast margins per row, in the order rows first appear, from each scan's
+/// `(group, row, labelled fine-stage cells)`. Cells whose rays gave no contrast are left out.
+pub fn contrast_margins(scans: &[(Group, String, Vec<FineCellRecord>)]) -> Vec<ContrastMargin> {
+    let mut keys: Vec<(Group, String)> = Vec::new();
+    for (group, condition, _) in scans {
+        let k = (*group, condition.clone());
+        if !keys.contains(&k) {
+            keys.push(k);
+        }
+    }
+    keys.into_iter()
+        .map(|(group, condition)| {
+            let (mut on, mut off): (Vec<f64>, Vec<f64>) = (Vec::new(), Vec::new());
+            for (_, _, cells) in scans
+                .iter()
+                .filter(|(g, c, _)| *g == group && *c == condition)
+            {
+                for cell in cells.iter().filter(|c| !c.contrast_quartiles[1].is_nan()) {
+                    if cell.on_camera() {
+                        on.push(cell.contrast_quartiles[1]);
+                    } else {
+                        off.push(cell.contrast_quartiles[1]);
+                    }
+                }
+            }
+            on.sort_by(f64::total_cmp);
+            off.sort_by(f64::total_cmp);
+            ContrastMargin {
+                group,
+                condition,
+                camera_cells: on.len() as u32,
+                camera_lowest: on.first().copied(),
+                camera_median: median_of_sorted(&on),
+                other_cells: off.len() as u32,
+                other_highest: off.last().copied(),
+                other_median: median_of_sorted(&off),
+            }
+        })
+        .collect()
+}
+
+/// The median of sorted values (the mean of the middle two for an even count).
+fn median_of_sorted(v: &[f64]) -> Option<f64> {
+    let n = v.len();
+    match n {
+        0 => None,
+        _ if n % 2 == 1 => Some(v[n / 2]),
+        _ => Some(0.5 * (v[n / 2 - 1] + v[n / 2])),
+    }
+}
+
+/// The Markdown table of [`contrast_margins`] against the threshold `min_contrast`.
+pub fn margins_markdown(margins: &[ContrastMargin], min_contrast: f64) -> String {
+    let num = |x: Option<f64>| x.map_or("-".to_string(), |v| format!("{v:.2}"));
+    let mut out = format!(
+        "The fine stage's ray contrast per suspicious cell (the median over its rays), against the threshold {min_contrast:.2}:\n\n\
+         | group | condition | cells on a camera | lowest | median | other cells | highest | median |\n\
+         | --- | --- | --- | --- | --- | --- | --- | --- |\n"
+    );
+    for m in margins {
+        out.push_str(&format!(
+            "| {} | {} | {} | {} | {} | {} | {} | {} |\n",
+            m.group.name(),
+            m.condition,
+            m.camera_cells,
+            num(m.camera_lowest),
+            num(m.camera_median),
+            m.other_cells,
+            num(m.other_highest),
+            num(m.other_median),
+        ));
+    }
+    out
 }
 
 /// One row and method of the table.
@@ -495,5 +609,63 @@ mod tests {
         assert!(table.contains("| panels | axon40 | 3 |"), "{table}");
         assert!(table.contains("66.7% (2/3"), "{table}");
         assert!(table.contains("100.0% (3/3"), "{table}");
+    }
+
+    #[test]
+    fn contrast_margins_split_cells_on_and_off_cameras_by_the_match_radius() {
+        let record = |contrast: f64, nearest: Option<f64>, radius: Option<f64>| FineCellRecord {
+            cell: [0, 0],
+            uv: [0.5, 0.5],
+            slots: 10,
+            agreeing: 5,
+            camera: false,
+            contrast_quartiles: [contrast - 0.1, contrast, contrast + 0.1],
+            nearest_camera_mm: nearest,
+            match_radius_mm: radius,
+        };
+        let panels = |cells| (Group::Panels, "fold4".to_string(), cells);
+        let scans = vec![
+            // On a camera: 2 mm within 8; and 30 mm within a TV's 33.
+            panels(vec![
+                record(1.10, Some(2.0), Some(8.0)),
+                record(0.90, Some(20.0), Some(8.0)),
+            ]),
+            panels(vec![
+                record(1.40, Some(30.0), Some(33.0)),
+                // An old record without its radius is read with a phone's 8 mm.
+                record(1.30, Some(7.5), None),
+                record(1.20, Some(9.0), None),
+                // A cell whose rays gave no contrast is left out.
+                record(f64::NAN, Some(1.0), Some(8.0)),
+            ]),
+            // A camera-free scan: every cell is off a camera.
+            (
+                Group::NoCamera,
+                "fold4".to_string(),
+                vec![record(1.05, None, Some(8.0)), record(0.71, None, Some(8.0))],
+            ),
+        ];
+        let margins = contrast_margins(&scans);
+        assert_eq!(margins.len(), 2);
+        let fold4 = &margins[0];
+        assert_eq!((fold4.camera_cells, fold4.other_cells), (3, 2));
+        assert!((fold4.camera_lowest.expect("camera lowest") - 1.10).abs() < 1e-12);
+        assert!((fold4.camera_median.expect("camera median") - 1.30).abs() < 1e-12);
+        assert!((fold4.other_highest.expect("other highest") - 1.20).abs() < 1e-12);
+        assert!((fold4.other_median.expect("other median") - 1.05).abs() < 1e-12);
+        let free = &margins[1];
+        assert_eq!((free.camera_cells, free.other_cells), (0, 2));
+        assert!(free.camera_lowest.is_none() && free.camera_median.is_none());
+        assert!((free.other_median.expect("other median") - 0.88).abs() < 1e-12);
+        let table = margins_markdown(&margins, 1.25);
+        assert!(table.contains("threshold 1.25"), "{table}");
+        assert!(
+            table.contains("| panels | fold4 | 3 | 1.10 | 1.30 | 2 | 1.20 | 1.05 |"),
+            "{table}"
+        );
+        assert!(
+            table.contains("| no-camera | fold4 | 0 | - | - | 2 | 1.05 | 0.88 |"),
+            "{table}"
+        );
     }
 }

@@ -34,8 +34,11 @@ pub struct FitSettings {
     /// Samples per ray.
     pub samples: usize,
     /// Grid cells at most, unless that leaves cells over 1.5 pixels wide on the screen (a TV
-    /// seen from metres): then up to 1 000 000, one pixel a cell.
+    /// seen from metres): then up to `max_cells_at_pixel_scale`, one pixel a cell.
     pub max_cells: usize,
+    /// The most cells a field grown to pixel scale may have
+    /// ([`LayoutConfig::max_cells_at_pixel_scale`]); at or below `max_cells`, never grown.
+    pub max_cells_at_pixel_scale: usize,
     /// Seed of every random choice in training.
     pub seed: u64,
     /// The operator's prompt for where the screen is.
@@ -61,6 +64,7 @@ impl FitSettings {
             halve_every: 5000,
             samples: 64,
             max_cells: 250_000,
+            max_cells_at_pixel_scale: LayoutConfig::default().max_cells_at_pixel_scale,
             seed: 0,
             prompt: None,
             refine_poses: true,
@@ -76,6 +80,7 @@ impl FitSettings {
     pub fn layout_config(&self) -> LayoutConfig {
         LayoutConfig {
             max_cells: self.max_cells,
+            max_cells_at_pixel_scale: self.max_cells_at_pixel_scale,
             samples: self.samples,
             lobe: if self.specular_lobe {
                 LayoutConfig::default().lobe

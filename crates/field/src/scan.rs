@@ -234,7 +234,9 @@ pub struct LayoutConfig {
     /// the screen (a TV seen from 2 m: 7.4 mm pixels, where 250 000 cells are 12.8 mm wide
     /// and a camera's return is smeared over the panel around it), the budget grows to make
     /// them one footprint wide, up to this many cells ([`FieldLayout::for_scan`]). The
-    /// phone presets stay under 1.5 (1.36 with the quick evaluation's 60 000 cells).
+    /// phone presets stay under 1.5 with the default budget. With the quick evaluation's
+    /// 60 000 cells a small phone does too (1.36 on AXON20), but Fold4, the largest panel,
+    /// grows to about 212 000 (87 x 74 x 33).
     pub max_cells_at_pixel_scale: usize,
     /// Depth resolution of the grid, metres.
     pub depth_cell_m: f64,

@@ -8,7 +8,8 @@ use anyhow::{Context, bail};
 use clap::{Args, ValueEnum};
 use nirf_detect::chart::group_chart;
 use nirf_detect::evaluation::{
-    Condition, FineCellRecord, Group, Method, ScanOutcome, conditions, summarise, table_markdown,
+    Condition, FineCellRecord, Group, Method, ScanOutcome, conditions, contrast_margins,
+    margins_markdown, summarise, table_markdown,
 };
 use nirf_detect::score::score_scan;
 use nirf_detect::{DetectConfig, Stages, TrainedField, detect};
@@ -197,10 +198,18 @@ impl Shard {
 struct StoredRecord {
     outcome: ScanOutcome,
     run: RunSettings,
+    /// The fine stage's labelled cells (records from before they were kept have none).
+    #[serde(default)]
+    fine: Vec<FineCellRecord>,
 }
 
 /// Reads the record at `path` if there is one, refusing one from a run with other settings.
 fn stored_record(path: &Path, run: &RunSettings) -> anyhow::Result<Option<ScanOutcome>> {
+    Ok(stored_full_record(path, run)?.map(|r| r.outcome))
+}
+
+/// [`stored_record`], with the fine stage's cells.
+fn stored_full_record(path: &Path, run: &RunSettings) -> anyhow::Result<Option<StoredRecord>> {
     let bytes = match std::fs::read(path) {
         Ok(b) => b,
         Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(None),
@@ -214,7 +223,7 @@ fn stored_record(path: &Path, run: &RunSettings) -> anyhow::Result<Option<ScanOu
             path.display()
         );
     }
-    Ok(Some(record.outcome))
+    Ok(Some(record))
 }
 
 /// One scan's record, written as `scans/<row>-<seed>-<method>.json`.
@@ -594,7 +603,21 @@ pub fn run(args: EvalArgs) -> anyhow::Result<()> {
     let missing = planned - outcomes.len();
     bar.finish_and_clear();
     let summary = summarise(&outcomes);
-    let table = table_markdown(&summary);
+    let mut table = table_markdown(&summary);
+    // How much room the fine stage's threshold had, from every NIRF record in the table.
+    let mut fine_cells = Vec::new();
+    for (_, _, name) in &plan {
+        if let Some(r) = stored_full_record(&record_path(name, Method::Nirf), &run_settings)? {
+            fine_cells.push((r.outcome.group, r.outcome.condition, r.fine));
+        }
+    }
+    if fine_cells.iter().any(|(_, _, cells)| !cells.is_empty()) {
+        table.push('\n');
+        table.push_str(&margins_markdown(
+            &contrast_margins(&fine_cells),
+            detect_config.pattern.min_contrast,
+        ));
+    }
     let table_path = args.out.join("table.md");
     std::fs::write(
         &table_path,

@@ -10,7 +10,7 @@ pub use nirf_field::fit::Fitted;
 use nirf_field::pose_refine::PoseRefineConfig;
 use nirf_field::quality::{evaluate, render_counts};
 use nirf_field::render::RayBatch;
-use nirf_field::scan::ScanData;
+use nirf_field::scan::{LayoutConfig, ScanData};
 use nirf_tof::preview::amplitude_preview;
 use nirf_tof::truth::Truth;
 use nirf_tof::{Bundle, PhaseFrame};
@@ -45,9 +45,13 @@ pub struct TrainArgs {
     #[arg(long, default_value_t = 64)]
     samples: usize,
     /// Grid cells at most, unless that leaves cells over 1.5 pixels wide on the screen (a TV
-    /// seen from metres): then up to 1 000 000, one pixel a cell.
+    /// seen from metres): then up to `--max-cells-at-pixel-scale`, one pixel a cell.
     #[arg(long, default_value_t = 250_000)]
     max_cells: usize,
+    /// The most cells a field grown to pixel scale may have; at or below `--max-cells`, the
+    /// field is never grown.
+    #[arg(long, default_value_t = LayoutConfig::default().max_cells_at_pixel_scale)]
+    max_cells_at_pixel_scale: usize,
     /// Seed of initialisation and batches.
     #[arg(long, default_value_t = 0)]
     seed: u64,
@@ -166,6 +170,7 @@ pub fn run_train(args: TrainArgs) -> anyhow::Result<()> {
                 halve_every: args.halve_every,
                 samples: args.samples,
                 max_cells: args.max_cells,
+                max_cells_at_pixel_scale: args.max_cells_at_pixel_scale,
                 seed: args.seed,
                 prompt: args.prompt.prompt(bundle.len())?,
                 refine_poses: !args.no_pose_refinement,
