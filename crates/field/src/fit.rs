@@ -210,10 +210,12 @@ pub fn scan_name(bundle: &Bundle) -> String {
 
 /// Every frame and pose of a bundle. A bundle's tracked poses come with their positions
 /// smoothed ([`tracked_poses`]), as training uses them; a bundle without poses gets them
-/// from the screen's plane and outline in each frame ([`initial_poses`]), as training does,
-/// and the report of that placement comes back with them.
+/// from the screen's plane and outline in each frame ([`initial_poses`], sought where
+/// `prompt` points when there is one), as training does with the same prompt
+/// ([`FitSettings::prompt`]), and the report of that placement comes back with them.
 pub fn frames_and_poses(
     bundle: &Bundle,
+    prompt: Option<&ScreenPrompt>,
 ) -> Result<(
     Vec<PhaseFrame>,
     Vec<Pose>,
@@ -232,8 +234,12 @@ pub fn frames_and_poses(
             None,
         ))
     } else {
-        let (poses, report) = initial_poses(bundle.sensor(), &frames, &SlabConfig::default())
-            .map_err(|e| match e {
+        let slab = SlabConfig {
+            prompt: prompt.cloned(),
+            ..SlabConfig::default()
+        };
+        let (poses, report) =
+            initial_poses(bundle.sensor(), &frames, &slab).map_err(|e| match e {
                 FieldError::Data(m) => {
                     FieldError::Data(format!("placing the sensor in {}: {m}", bundle.location()))
                 }

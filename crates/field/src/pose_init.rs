@@ -27,6 +27,9 @@
 //! frame is turned to see the screen's centre where its own outline shows it. Frames in
 //! which no outline is found take the pose of the nearest frame that has one; refinement
 //! moves them from there.
+//!
+//! A screen off the image centre (clutter, a sensor aimed askew) is found from an operator's
+//! prompt in one frame: the search starts there and follows the outline from frame to frame.
 
 use nalgebra::{Matrix3, Rotation3, UnitQuaternion, Vector3};
 use nirf_tof::{PhaseFrame, Pose, SensorSpec};
@@ -35,12 +38,16 @@ use serde::{Deserialize, Serialize};
 use crate::error::{FieldError, Result};
 use crate::outline_align::filled_screen_region;
 use crate::pose_smooth::{half_window, smoothed_position};
-use crate::screen_prompt::{MaskSeed, ScreenHint};
+use crate::screen_prompt::{MaskSeed, ScreenHint, ScreenPrompt};
 use crate::slab::{SlabConfig, fit_plane, pixel_ray, screen_points};
 
 /// An outline's four corners in the image, pixels, in the order `-x-y, +x-y, +x+y, -x+y`
 /// of the screen's axes.
 pub type Quad = [[f64; 2]; 4];
+
+/// One frame's screen as [`screen_in_camera`] finds it: its plane and rectangle, and the
+/// outline's corners when a line fits each side.
+pub type FoundScreen = (ScreenInCamera, Option<Quad>);
 
 /// What the initialisation found.
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
@@ -88,12 +95,31 @@ pub fn screen_in_camera(
     frame: &PhaseFrame,
     config: &SlabConfig,
 ) -> Option<(ScreenInCamera, Option<Quad>)> {
+    screen_in_camera_around(spec, frame, None, config)
+}
+
+/// [`screen_in_camera`] with the screen sought as the dark region around `seed` (a pixel on
+/// the panel, `[u, v]`) instead of the image centre; `None` seeks it at the centre.
+pub fn screen_in_camera_around(
+    spec: &SensorSpec,
+    frame: &PhaseFrame,
+    seed: Option<[f64; 2]>,
+    config: &SlabConfig,
+) -> Option<(ScreenInCamera, Option<Quad>)> {
     let at_origin = Pose::at([0.0; 3]);
+    // From the origin, a world point one metre along the seed's ray projects back onto it.
+    let (hint, mask_seed) = match seed {
+        None => (ScreenHint::Centre, MaskSeed::Centre),
+        Some([u, v]) => {
+            let (o, d) = pixel_ray(spec, &at_origin, u, v);
+            (ScreenHint::Point(o + d), MaskSeed::Pixel([u, v]))
+        }
+    };
     let points = screen_points(
         spec,
         std::slice::from_ref(frame),
         std::slice::from_ref(&at_origin),
-        &ScreenHint::Centre,
+        &hint,
         config,
     )
     .ok()?;
@@ -102,7 +128,7 @@ pub fn screen_in_camera(
     if normal.dot(&plane.origin) < 0.0 {
         normal = -normal;
     }
-    let region = filled_screen_region(frame, MaskSeed::Centre, config);
+    let region = filled_screen_region(frame, mask_seed, config);
     let w = spec.width as usize;
     // The image's x axis on the plane gives the in-plane basis the rectangle is found in.
     let ex = {
@@ -377,23 +403,87 @@ pub fn screen_from_corners(
     })
 }
 
+/// Each frame's screen when an operator's prompt says where it is: the prompt's frame is
+/// searched around the prompt's pixel (a point, or the corners' centroid: the outline must
+/// still come from the data, since the pose is read from it), and the search then walks out
+/// from that frame both ways, each frame searched around the centre of the outline its
+/// neighbour towards the prompt's frame showed (a sweep moves the screen a few pixels a
+/// frame). A frame without an outline passes its seed on unchanged. An error when the
+/// prompt's frame is not in the scan.
+fn screens_followed_from(
+    prompt: &ScreenPrompt,
+    spec: &SensorSpec,
+    frames: &[PhaseFrame],
+    config: &SlabConfig,
+) -> Result<Vec<Option<FoundScreen>>> {
+    let k = prompt.frame();
+    if k >= frames.len() {
+        return Err(FieldError::Data(format!(
+            "screen prompt: frame {k} is out of range: the scan has {} frames",
+            frames.len()
+        )));
+    }
+    let start = match prompt {
+        ScreenPrompt::Point { pixel, .. } => *pixel,
+        ScreenPrompt::Corners { corners, .. } => [
+            corners.iter().map(|c| c[0]).sum::<f64>() / 4.0,
+            corners.iter().map(|c| c[1]).sum::<f64>() / 4.0,
+        ],
+    };
+    let mut found = vec![None; frames.len()];
+    let mut search = |j: usize, seed: [f64; 2]| -> [f64; 2] {
+        let screen = screen_in_camera_around(spec, &frames[j], Some(seed), config);
+        let next = screen
+            .as_ref()
+            .and_then(|(s, _)| {
+                spec.intrinsics
+                    .project([s.centre.x, s.centre.y, s.centre.z])
+            })
+            .map_or(seed, |(u, v)| [u, v]);
+        found[j] = screen;
+        next
+    };
+    let at_prompt = search(k, start);
+    let mut seed = at_prompt;
+    for j in k + 1..frames.len() {
+        seed = search(j, seed);
+    }
+    let mut seed = at_prompt;
+    for j in (0..k).rev() {
+        seed = search(j, seed);
+    }
+    Ok(found)
+}
+
 /// Every frame's pose in the screen's frame, from the screen found in it; frames without one
-/// take the nearest placed frame's pose. An error when no frame shows the screen.
+/// take the nearest placed frame's pose. The screen is the dark region at each image's
+/// centre, or, with `config.prompt`, the one the prompt points at, followed from its frame to
+/// the others ([`screens_followed_from`]). An error when no frame shows the screen, or when
+/// the prompt's frame is not in the scan.
 pub fn initial_poses(
     spec: &SensorSpec,
     frames: &[PhaseFrame],
     config: &SlabConfig,
 ) -> Result<(Vec<Pose>, InitReport)> {
-    let found: Vec<Option<(ScreenInCamera, Option<Quad>)>> = frames
-        .iter()
-        .map(|f| screen_in_camera(spec, f, config))
-        .collect();
+    let found: Vec<Option<FoundScreen>> = match &config.prompt {
+        None => frames
+            .iter()
+            .map(|f| screen_in_camera(spec, f, config))
+            .collect(),
+        Some(prompt) => screens_followed_from(prompt, spec, frames, config)?,
+    };
     let placed: Vec<usize> = (0..frames.len()).filter(|&k| found[k].is_some()).collect();
     if placed.is_empty() {
+        let sought = match &config.prompt {
+            None => "a dark region at the image centre".to_string(),
+            Some(p) => format!(
+                "a dark region around the prompt's pixel in frame {}, followed from frame to frame",
+                p.frame()
+            ),
+        };
         return Err(FieldError::Data(format!(
             "no poses in the bundle, and none of its {} frames shows a screen outline to \
-             place the sensor by (a dark region at the image centre, inside the image, \
-             against a brighter background)",
+             place the sensor by ({sought}, inside the image, against a brighter background)",
             frames.len()
         )));
     }

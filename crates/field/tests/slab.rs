@@ -2,6 +2,7 @@
 //! is known.
 
 use nalgebra::Vector3;
+use nirf_field::pose_init::initial_poses;
 use nirf_field::screen_prompt::ScreenPrompt;
 use nirf_field::slab::{ScreenSlab, SlabConfig};
 use nirf_tof::scene::{PanelPreset, WallMaterial};
@@ -294,6 +295,23 @@ fn shifted(frames: &[PhaseFrame], spec: &SensorSpec, by: usize) -> (Vec<PhaseFra
     (out, spec)
 }
 
+/// The pixel where `pose` sees the point a third of the way across the truth's panel (from
+/// its first corner along both sides), as an operator would click on it.
+fn a_third_across(truth: &Truth, pose: &Pose, spec: &SensorSpec) -> [f64; 2] {
+    let c = &truth.screen.corners_m;
+    let on_screen = Vector3::new(
+        c[0][0] + (c[1][0] - c[0][0]) / 3.0,
+        c[0][1] + (c[3][1] - c[0][1]) / 3.0,
+        c[0][2],
+    );
+    let cam = pose.world_to_camera(&on_screen);
+    let (u, v) = spec
+        .intrinsics
+        .project([cam.x, cam.y, cam.z])
+        .expect("in front");
+    [u, v]
+}
+
 #[test]
 fn a_point_prompt_finds_a_screen_away_from_the_image_centre() {
     let (frames, poses, truth, spec) = scan(PanelPreset::Axon40, WallMaterial::Paper, 3);
@@ -313,18 +331,8 @@ fn a_point_prompt_finds_a_screen_away_from_the_image_centre() {
         "{unprompted:?}"
     );
     // A point a third of the way across the panel in frame 10.
-    let c = &truth.screen.corners_m;
-    let on_screen = Vector3::new(
-        c[0][0] + (c[1][0] - c[0][0]) / 3.0,
-        c[0][1] + (c[3][1] - c[0][1]) / 3.0,
-        c[0][2],
-    );
     let k = 10;
-    let cam = poses[k].world_to_camera(&on_screen);
-    let (u, v) = spec
-        .intrinsics
-        .project([cam.x, cam.y, cam.z])
-        .expect("in front");
+    let [u, v] = a_third_across(&truth, &poses[k], &spec);
     let pointed = ScreenSlab::estimate(
         &spec,
         &frames,
@@ -336,6 +344,104 @@ fn a_point_prompt_finds_a_screen_away_from_the_image_centre() {
     )
     .expect("the pointed screen");
     assert!(matches_plain(&pointed), "{pointed:?} vs {plain:?}");
+}
+
+#[test]
+fn a_point_prompt_places_a_scan_without_poses_whose_screen_is_off_the_image_centre() {
+    let (frames, poses, truth, spec) = scan(PanelPreset::Axon40, WallMaterial::Paper, 3);
+    let (centred, centred_report) =
+        initial_poses(&spec, &frames, &SlabConfig::default()).expect("placed at the centre");
+    // The same scan with the screen 70 pixels right of the image centre, where the
+    // unprompted search looks: it does not find the screen the centred scan was placed by.
+    let centred_spec = spec.clone();
+    let (frames, spec) = shifted(&frames, &spec, 70);
+    let same_place = |placed: &[Pose]| {
+        let mut d: Vec<f64> = placed
+            .iter()
+            .zip(&centred)
+            .map(|(a, b)| (a.position() - b.position()).norm())
+            .collect();
+        d.sort_by(f64::total_cmp);
+        d[d.len() / 2]
+    };
+    match initial_poses(&spec, &frames, &SlabConfig::default()) {
+        Err(e) => eprintln!("unprompted: {e}"),
+        Ok((placed, report)) => {
+            let off = same_place(&placed);
+            eprintln!("unprompted: {report:?}, median {off:.3} m from the centred placement");
+            assert!(
+                off > 0.05,
+                "unprompted search placed the shifted scan, {off} m off"
+            );
+        }
+    }
+    // One click on the panel in frame 40 (where its tracked pose puts a point a third of
+    // the way across it): the search starts there and follows the screen through the sweep.
+    let k = 40;
+    let [u, v] = a_third_across(&truth, &poses[k], &spec);
+    let prompt = ScreenPrompt::Point {
+        frame: k,
+        pixel: [u, v],
+    };
+    let (placed, report) =
+        initial_poses(&spec, &frames, &with_prompt(prompt)).expect("placed from the prompt");
+    let off = same_place(&placed);
+    // Where each pose puts the screen's corners in the image against where the exact pose
+    // puts them, pixels (median over frames and corners).
+    let exact: Vec<Pose> = truth.true_poses.iter().map(|p| p.pose).collect();
+    let c = &truth.screen.corners_m;
+    let corner_error = |placed: &[Pose], spec: &SensorSpec| {
+        let project = |pose: &Pose, p: &[f64; 3]| {
+            let c = pose.world_to_camera(&Vector3::from(*p));
+            spec.intrinsics.project([c.x, c.y, c.z]).expect("in front")
+        };
+        let mut offs: Vec<f64> = placed
+            .iter()
+            .zip(&exact)
+            .flat_map(|(p, t)| {
+                c.iter().map(move |corner| {
+                    let (a, b) = (project(p, corner), project(t, corner));
+                    (a.0 - b.0).hypot(a.1 - b.1)
+                })
+            })
+            .collect();
+        offs.sort_by(f64::total_cmp);
+        offs[offs.len() / 2]
+    };
+    let (px, centred_px) = (
+        corner_error(&placed, &spec),
+        corner_error(&centred, &centred_spec),
+    );
+    eprintln!(
+        "prompted: {report:?}, median {off:.4} m from the centred placement, corners {px:.2} px \
+         off (centred: {centred_report:?}, {centred_px:.2} px)"
+    );
+    // The shift moves the pixels and the principal point together, so the geometry is the
+    // centred scan's; only frames whose outline the shift pushes against the image's edge
+    // are lost, and take a neighbour's pose.
+    assert!(
+        report.placed >= 50 && centred_report.placed >= 58,
+        "{report:?} against {centred_report:?}"
+    );
+    assert!(
+        off < 0.015,
+        "median position {off} m from the centred placement"
+    );
+    assert!(px < 2.0, "corners {px:.2} px off (median)");
+    // A prompt in a frame the scan does not have is refused by name.
+    let e = initial_poses(
+        &spec,
+        &frames,
+        &with_prompt(ScreenPrompt::Point {
+            frame: 60,
+            pixel: [u, v],
+        }),
+    )
+    .expect_err("no frame 60");
+    assert!(
+        e.to_string().contains("frame 60") && e.to_string().contains("60 frames"),
+        "{e}"
+    );
 }
 
 #[test]

@@ -14,6 +14,7 @@ use nirf_detect::{DetectConfig, Stages, TrainedField, detect};
 use nirf_field::checkpoint;
 use nirf_field::device::inference_device;
 use nirf_field::fit::{frames_and_poses, scan_name};
+use nirf_field::screen_prompt::ScreenPrompt;
 use nirf_tof::truth::{DetectedCamera, Detections, Votes};
 use nirf_tof::{Bundle, PhaseFrame, Pose};
 
@@ -90,9 +91,13 @@ pub fn load_detect_config(
 }
 
 /// Reads every frame and pose of a bundle. A bundle without poses gets them from the
-/// screen's plane and outline in each frame (`nirf_field::pose_init`), as training does.
-pub fn read_scan(bundle: &Bundle) -> anyhow::Result<(Vec<PhaseFrame>, Vec<Pose>)> {
-    let (frames, poses, placed) = frames_and_poses(bundle)
+/// screen's plane and outline in each frame (`nirf_field::pose_init`), sought where the
+/// operator's `prompt` points when there is one, as training does.
+pub fn read_scan(
+    bundle: &Bundle,
+    prompt: Option<&ScreenPrompt>,
+) -> anyhow::Result<(Vec<PhaseFrame>, Vec<Pose>)> {
+    let (frames, poses, placed) = frames_and_poses(bundle, prompt)
         .with_context(|| format!("reading the frames of {}", bundle.location()))?;
     if let Some(report) = placed {
         tracing::info!(scan = %bundle.location(), placed = report.placed, borrowed = report.borrowed, "poses found from the screen");
@@ -172,14 +177,15 @@ pub fn run(args: DetectArgs) -> anyhow::Result<()> {
     let bundle = Bundle::open(&args.bundle)
         .with_context(|| format!("opening bundle {}", args.bundle.display()))?;
     let spec = bundle.sensor().clone();
-    let (frames, poses) = read_scan(&bundle)?;
     let mut config = DetectConfig {
         stages: Stages::parse(&args.stages).context("--stages")?,
         ..load_detect_config(args.config.as_deref(), std::env::vars())?
     };
-    if let Some(prompt) = args.prompt.prompt(frames.len())? {
+    if let Some(prompt) = args.prompt.prompt(bundle.len())? {
         config.screen.slab.prompt = Some(prompt);
     }
+    // A bundle without poses is placed by its screen: the prompt says where that is.
+    let (frames, poses) = read_scan(&bundle, config.screen.slab.prompt.as_ref())?;
     if args.report.is_some() && args.method != Method::Nirf {
         bail!("--report draws NIRF's stages: it needs --method nirf");
     }

@@ -338,7 +338,7 @@ fn run_method(
     field: Option<FieldSource<'_>>,
 ) -> anyhow::Result<(Detections, Vec<FineCellRecord>)> {
     let spec = bundle.sensor().clone();
-    let (frames, poses) = read_scan(bundle)?;
+    let (frames, poses) = read_scan(bundle, settings.fit.prompt.as_ref())?;
     let config = DetectConfig {
         stages: condition.stages,
         ..base.clone()

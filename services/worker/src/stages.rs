@@ -214,7 +214,7 @@ pub async fn detect_cameras(ctx: &StageContext<'_>) -> anyhow::Result<StageOutpu
     let (detections, figures, report) =
         tokio::task::spawn_blocking(move || -> anyhow::Result<_> {
             let device = inference_device(&device_name)?;
-            let (frames, poses, _) = frames_and_poses(&bundle)?;
+            let (frames, poses, _) = frames_and_poses(&bundle, None)?;
             let spec = bundle.sensor().clone();
             let loaded = match &model {
                 Some(dir) => {
