@@ -94,7 +94,7 @@ pub fn screen_in_camera(
     spec: &SensorSpec,
     frame: &PhaseFrame,
     config: &SlabConfig,
-) -> Option<(ScreenInCamera, Option<Quad>)> {
+) -> Option<FoundScreen> {
     screen_in_camera_around(spec, frame, None, config)
 }
 
@@ -105,7 +105,7 @@ pub fn screen_in_camera_around(
     frame: &PhaseFrame,
     seed: Option<[f64; 2]>,
     config: &SlabConfig,
-) -> Option<(ScreenInCamera, Option<Quad>)> {
+) -> Option<FoundScreen> {
     let at_origin = Pose::at([0.0; 3]);
     // From the origin, a world point one metre along the seed's ray projects back onto it.
     let (hint, mask_seed) = match seed {
