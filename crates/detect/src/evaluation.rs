@@ -10,7 +10,7 @@ use serde::{Deserialize, Serialize};
 use crate::detector::{CellVerdict, Stages};
 use crate::error::{DetectError, Result};
 use crate::grid::Cell;
-use crate::score::{Rate, ScanScore, match_radius_m, nearest_camera_m};
+use crate::score::{MIN_MATCH_RADIUS_M, Rate, ScanScore, match_radius_m, nearest_camera_m};
 use nirf_tof::truth::Truth;
 
 /// A group of rows (one of the paper's figures).
@@ -300,13 +300,10 @@ impl FineCellRecord {
 
     /// Whether the cell lies within the match radius of a true camera (once labelled).
     pub fn on_camera(&self) -> bool {
-        let radius = self.match_radius_mm.unwrap_or(PHONE_MATCH_RADIUS_MM);
+        let radius = self.match_radius_mm.unwrap_or(MIN_MATCH_RADIUS_M * 1e3);
         self.nearest_camera_mm.is_some_and(|d| d <= radius)
     }
 }
-
-/// The match radius on a phone, millimetres ([`match_radius_m`]'s floor).
-const PHONE_MATCH_RADIUS_MM: f64 = 8.0;
 
 /// How the fine stage's ray contrast sat against its threshold in one row: the suspicious
 /// cells on a camera and the others, each cell by the median contrast of its rays (its

@@ -47,9 +47,13 @@ pub fn on_screen_distance(p: &Vector3<f64>, c: &Vector3<f64>, n: &Vector3<f64>) 
     (along.abs() <= MAX_NORMAL_OFFSET_M).then(|| (d - n * along).norm())
 }
 
+/// The smallest match radius, metres: a phone's (`evaluation.md`: max(8 mm, 2% of the
+/// diagonal)).
+pub const MIN_MATCH_RADIUS_M: f64 = 0.008;
+
 /// The match radius for a screen of diagonal `diagonal_m`, metres.
 pub fn match_radius_m(diagonal_m: f64) -> f64 {
-    (0.02 * diagonal_m).max(0.008)
+    (0.02 * diagonal_m).max(MIN_MATCH_RADIUS_M)
 }
 
 /// The on-screen distance from the spot `uv` of the screen to the nearest true camera,

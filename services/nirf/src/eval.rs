@@ -203,13 +203,11 @@ struct StoredRecord {
     fine: Vec<FineCellRecord>,
 }
 
-/// Reads the record at `path` if there is one, refusing one from a run with other settings.
-fn stored_record(path: &Path, run: &RunSettings) -> anyhow::Result<Option<ScanOutcome>> {
-    Ok(stored_full_record(path, run)?.map(|r| r.outcome))
-}
+/// A scan's outcome with its fine stage's labelled cells, as the table is made from them.
+type Scored = (ScanOutcome, Vec<FineCellRecord>);
 
-/// [`stored_record`], with the fine stage's cells.
-fn stored_full_record(path: &Path, run: &RunSettings) -> anyhow::Result<Option<StoredRecord>> {
+/// Reads the record at `path` if there is one, refusing one from a run with other settings.
+fn stored_record(path: &Path, run: &RunSettings) -> anyhow::Result<Option<Scored>> {
     let bytes = match std::fs::read(path) {
         Ok(b) => b,
         Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(None),
@@ -223,7 +221,7 @@ fn stored_full_record(path: &Path, run: &RunSettings) -> anyhow::Result<Option<S
             path.display()
         );
     }
-    Ok(Some(record))
+    Ok(Some((record.outcome, record.fine)))
 }
 
 /// One scan's record, written as `scans/<row>-<seed>-<method>.json`.
@@ -452,7 +450,7 @@ pub fn run(args: EvalArgs) -> anyhow::Result<()> {
         .collect();
     let record_path =
         |name: &str, method: Method| scans_dir.join(format!("{name}-{}.json", method.name()));
-    let mut found: Vec<Vec<Option<ScanOutcome>>> = Vec::with_capacity(plan.len());
+    let mut found: Vec<Vec<Option<Scored>>> = Vec::with_capacity(plan.len());
     for (_, _, name) in &plan {
         found.push(
             methods
@@ -583,7 +581,7 @@ pub fn run(args: EvalArgs) -> anyhow::Result<()> {
                 },
             )?;
             let j = methods.iter().position(|&m| m == method).unwrap_or(0);
-            found[i][j] = Some(outcome);
+            found[i][j] = Some((outcome, fine));
             ran += 1;
             bar.inc(1);
         }
@@ -599,18 +597,18 @@ pub fn run(args: EvalArgs) -> anyhow::Result<()> {
         }
     }
     let planned = plan.len() * methods.len();
-    let outcomes: Vec<ScanOutcome> = found.into_iter().flatten().flatten().collect();
+    let scored: Vec<Scored> = found.into_iter().flatten().flatten().collect();
+    let outcomes: Vec<ScanOutcome> = scored.iter().map(|(o, _)| o.clone()).collect();
     let missing = planned - outcomes.len();
     bar.finish_and_clear();
     let summary = summarise(&outcomes);
     let mut table = table_markdown(&summary);
     // How much room the fine stage's threshold had, from every NIRF record in the table.
-    let mut fine_cells = Vec::new();
-    for (_, _, name) in &plan {
-        if let Some(r) = stored_full_record(&record_path(name, Method::Nirf), &run_settings)? {
-            fine_cells.push((r.outcome.group, r.outcome.condition, r.fine));
-        }
-    }
+    let fine_cells: Vec<_> = scored
+        .into_iter()
+        .filter(|(o, _)| o.method == Method::Nirf)
+        .map(|(o, fine)| (o.group, o.condition, fine))
+        .collect();
     if fine_cells.iter().any(|(_, _, cells)| !cells.is_empty()) {
         table.push('\n');
         table.push_str(&margins_markdown(

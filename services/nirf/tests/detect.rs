@@ -676,6 +676,40 @@ fn the_ablation_trains_its_scan_once_and_a_resumed_run_reads_the_field_back() {
         "{}",
         text(&out)
     );
+    // The contrast margins count the fine stage's cells of every record in the table, the
+    // one run now and those read back alike.
+    let table = std::fs::read_to_string(out_dir.join("table.md")).expect("table");
+    let margins: Vec<&str> = table
+        .lines()
+        .skip_while(|l| !l.contains("against the threshold"))
+        .filter(|l| l.starts_with("| ablation | "))
+        .collect();
+    let mut traced = 0;
+    for row in ["full", "without-s1", "without-s2"] {
+        let record: serde_json::Value = serde_json::from_slice(
+            &std::fs::read(out_dir.join(format!("scans/ablation-{row}-1000-nirf.json")))
+                .expect("record"),
+        )
+        .expect("JSON");
+        let cells = record["fine"].as_array().map_or(0, |f| {
+            f.iter()
+                .filter(|c| c["contrast_quartiles"][1].is_number())
+                .count()
+        });
+        traced += cells;
+        let condition = record["outcome"]["condition"].as_str().expect("condition");
+        let listed = margins
+            .iter()
+            .find(|l| l.starts_with(&format!("| ablation | {condition} | ")))
+            .map(|l| {
+                let parts: Vec<&str> = l.split('|').map(str::trim).collect();
+                let count = |k: usize| parts[k].parse::<usize>().expect("a count");
+                count(3) + count(6)
+            })
+            .unwrap_or(0);
+        assert_eq!(listed, cells, "{row}: {table}");
+    }
+    assert!(traced > 0, "{table}");
     // Another seed is another scan, and another field.
     let out = eval(&["--seed", "1001", "--resume"]);
     assert!(out.status.success(), "{}", text(&out));
