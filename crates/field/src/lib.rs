@@ -14,6 +14,7 @@
 //! - [`outline_align`]: poses turned so that the screen's projection meets its outline;
 //! - [`outline_depth`]: the screen plane's distance from its outline seen from many sides;
 //! - [`pose_init`]: poses from the screen's plane and outline, for bundles without any;
+//! - [`background_tilt`]: those poses' tilt from the wall behind the screen;
 //! - [`pose_refine`]: per-frame se(3) pose corrections trained with the field;
 //! - [`render`]: rays through the field composited into phase outputs;
 //! - [`training`]: the loss and the optimiser loop;
@@ -26,6 +27,7 @@
 //! - [`device`]: compute devices by name;
 //! - [`error`]: the errors, [`FieldError`].
 
+pub mod background_tilt;
 pub mod checkpoint;
 pub mod density;
 pub mod device;

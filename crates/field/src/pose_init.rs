@@ -22,11 +22,16 @@
 //! decomposed with the intrinsics). The plane's fit gives the first guess, the rectangle's
 //! size and which side is which; the depths give the scale (the median ratio of the
 //! plane's distance to the corners'), so that poses and depths agree on where the surface
-//! is. The sensor's positions are then smoothed over time (a robust local quadratic over a
-//! tenth of the scan: a hand-held sweep moves smoothly, the tilt's error does not), and each
-//! frame is turned to see the screen's centre where its own outline shows it. Frames in
-//! which no outline is found take the pose of the nearest frame that has one; refinement
-//! moves them from there.
+//! is. In near weak perspective the outline leaves the tilt a few degrees off, so where the
+//! wall behind the screen shows a plane, each frame takes its tilt from that plane's normal
+//! instead ([`crate::background_tilt`]). The sensor's positions are then smoothed over time
+//! (a robust local quadratic over 15% of the scan's frames on either side: a hand-held
+//! sweep moves smoothly, the outline's errors do not), and each frame is turned to see the
+//! screen's centre where its own outline shows it. Frames in which no screen is found, or
+//! whose dark region is not the screen's size (seen head on, the highlight covers the panel
+//! or cuts it short), are placed between their neighbours: on the smoothed sweep at their
+//! time, turned in proportion between the placed frames around them; refinement moves them
+//! from there.
 //!
 //! A screen off the image centre (clutter, a sensor aimed askew) is found from an operator's
 //! prompt in one frame: the search starts there and follows the outline from frame to frame.
@@ -35,11 +40,22 @@ use nalgebra::{Matrix3, Rotation3, UnitQuaternion, Vector3};
 use nirf_tof::{PhaseFrame, Pose, SensorSpec};
 use serde::{Deserialize, Serialize};
 
+use crate::background_tilt::{background_normal, level_to_background};
 use crate::error::{FieldError, Result};
 use crate::outline_align::filled_screen_region;
 use crate::pose_smooth::{half_window, smoothed_position};
 use crate::screen_prompt::{MaskSeed, ScreenHint, ScreenPrompt};
 use crate::slab::{SlabConfig, fit_plane, pixel_ray, screen_points};
+
+/// Poses placed from the data have their positions smoothed over this share of the scan's
+/// frames on either side: each frame's outline moves its position by a few millimetres, and
+/// frames seen near head on, whose outline a highlight breaks, come in runs of up to ten in
+/// a 120-frame sweep that a narrower window would follow.
+const PLACED_SMOOTH_SHARE: f64 = 0.15;
+
+/// A frame's dark region is the screen's outline when its rectangle is within this share of
+/// the median over the frames in width and height.
+const MAX_OUTLINE_SIZE_OFF: f64 = 0.15;
 
 /// An outline's four corners in the image, pixels, in the order `-x-y, +x-y, +x+y, -x+y`
 /// of the screen's axes.
@@ -54,10 +70,22 @@ pub type FoundScreen = (ScreenInCamera, Option<Quad>);
 pub struct InitReport {
     /// Frames whose pose came from their own screen.
     pub placed: usize,
-    /// Frames that took a neighbour's pose (no outline, or no plane, found in them).
+    /// Frames placed between their neighbours (no outline, or no plane, found in them, or a
+    /// region of another size than the screen's).
     pub borrowed: usize,
-    /// Median width and height of the outline's rectangle over the placed frames, metres.
+    /// Of those, the frames whose dark region was of another size than the screen's.
+    #[serde(default)]
+    pub partial: usize,
+    /// Median width and height of the outline's rectangle over the frames that showed one,
+    /// metres.
     pub median_size_m: [f64; 2],
+    /// Placed frames whose tilt was taken from the wall behind the screen
+    /// ([`crate::background_tilt`]).
+    #[serde(default)]
+    pub levelled: usize,
+    /// The median angle those frames' outlines were turned by to meet it, degrees.
+    #[serde(default)]
+    pub median_levelling_deg: f64,
 }
 
 /// The screen in one frame, in the camera's frame.
@@ -456,24 +484,23 @@ fn screens_followed_from(
 }
 
 /// Every frame's pose in the screen's frame, from the screen found in it; frames without one
-/// take the nearest placed frame's pose. The screen is the dark region at each image's
-/// centre, or, with `config.prompt`, the one the prompt points at, followed from its frame to
-/// the others ([`screens_followed_from`]). An error when no frame shows the screen, or when
-/// the prompt's frame is not in the scan.
+/// are placed between their neighbours ([`between_placed`]). The screen is the dark region
+/// at each image's centre, or, with `config.prompt`, the one the prompt points at, followed
+/// from its frame to the others ([`screens_followed_from`]). An error when no frame shows the
+/// screen, or when the prompt's frame is not in the scan.
 pub fn initial_poses(
     spec: &SensorSpec,
     frames: &[PhaseFrame],
     config: &SlabConfig,
 ) -> Result<(Vec<Pose>, InitReport)> {
-    let found: Vec<Option<FoundScreen>> = match &config.prompt {
+    let mut found: Vec<Option<FoundScreen>> = match &config.prompt {
         None => frames
             .iter()
             .map(|f| screen_in_camera(spec, f, config))
             .collect(),
         Some(prompt) => screens_followed_from(prompt, spec, frames, config)?,
     };
-    let placed: Vec<usize> = (0..frames.len()).filter(|&k| found[k].is_some()).collect();
-    if placed.is_empty() {
+    if found.iter().all(Option::is_none) {
         let sought = match &config.prompt {
             None => "a dark region at the image centre".to_string(),
             Some(p) => format!(
@@ -496,16 +523,34 @@ pub fn initial_poses(
         median(sizes.iter().map(|s| s[0]).collect()),
         median(sizes.iter().map(|s| s[1]).collect()),
     ];
+    // A region much smaller or larger than the screen is not its outline (a highlight has cut
+    // the dark panel in two, or the wall joins it): that frame is placed between its
+    // neighbours instead.
+    let mut partial = 0;
+    for f in &mut found {
+        let off = f.as_ref().is_some_and(|(s, _)| {
+            (0..2).any(|i| (s.size[i] / size[i] - 1.0).abs() > MAX_OUTLINE_SIZE_OFF)
+        });
+        if off {
+            *f = None;
+            partial += 1;
+        }
+    }
+    let placed: Vec<usize> = (0..frames.len()).filter(|&k| found[k].is_some()).collect();
     // Each placed frame's screen: the one mapping the rectangle of that size onto its
     // outline's corners, else (no outline's sides fitted) its plane's.
-    let mut own: Vec<Option<ScreenInCamera>> = found
+    let from_outline: Vec<Option<ScreenInCamera>> = found
         .iter()
         .map(|f| {
-            f.map(|(plane, quad)| {
-                quad.and_then(|q| screen_from_corners(spec, &q, size))
-                    .unwrap_or(plane)
-            })
+            let (_, quad) = f.as_ref()?;
+            screen_from_corners(spec, quad.as_ref()?, size)
         })
+        .collect();
+    let outlined: Vec<bool> = from_outline.iter().map(Option::is_some).collect();
+    let mut own: Vec<Option<ScreenInCamera>> = found
+        .iter()
+        .zip(from_outline)
+        .map(|(f, o)| o.or_else(|| f.map(|(plane, _)| plane)))
         .collect();
     // The outline found is a little inside the dark panel's edge (its mixed pixels drop
     // out), so the corners put the screen a few percent too far. One frame's depth gives
@@ -525,44 +570,96 @@ pub fn initial_poses(
         s.size = [s.size[0] * scale, s.size[1] * scale];
     }
     let size = [size[0] * scale, size[1] * scale];
+    // The outlines' tilt is uncertain by degrees; the wall behind the screen fixes it.
+    let walls: Vec<Option<Vector3<f64>>> = own
+        .iter()
+        .zip(frames)
+        .map(|(s, f)| background_normal(spec, f, s.as_ref()?))
+        .collect();
+    let levelling = level_to_background(&mut own, &walls, &outlined);
     let raw: Vec<(f64, Vector3<f64>)> = own
         .iter()
         .enumerate()
         .filter_map(|(k, s)| s.map(|s| (k as f64, s.sensor_pose().position())))
         .collect();
-    let window = half_window(0.05, frames.len());
-    let own: Vec<Option<Pose>> = own
+    let window = half_window(PLACED_SMOOTH_SHARE, frames.len());
+    let screens = own;
+    let own: Vec<Option<Pose>> = screens
         .iter()
         .enumerate()
         .map(|(k, s)| {
             s.map(|s| match smoothed_position(&raw, k as f64, window) {
-                Some(p) => looking_at_screen(&s, p),
+                Some(p) => looking_at(s.centre, s.axes.column(0).into_owned(), p),
                 None => s.sensor_pose(),
             })
         })
         .collect();
     let poses = (0..frames.len())
-        .map(|k| {
-            let nearest = placed
-                .iter()
-                .copied()
-                .min_by_key(|&j| j.abs_diff(k))
-                .unwrap_or(k);
-            own[nearest].unwrap_or_else(|| Pose::at([0.0; 3]))
-        })
+        .map(|k| own[k].unwrap_or_else(|| between_placed(&own, &screens, &raw, k, window)))
         .collect();
     let report = InitReport {
         placed: placed.len(),
         borrowed: frames.len() - placed.len(),
         median_size_m: size,
+        partial,
+        levelled: levelling.turned,
+        median_levelling_deg: levelling.median_turn_rad.to_degrees(),
     };
     Ok((poses, report))
 }
 
+/// The pose of frame `k`, in which no screen was found (seen head on, the highlight covers
+/// the panel), from the placed frames around it (`own` their poses, `screens` their screens
+/// as seen, `raw` their positions as placed): its position where the sweep's robust local
+/// quadratic through theirs passes at its time, and its view of the screen (where the
+/// centre lies in the image, how the screen is turned) in proportion to time between the
+/// last placed frame's before it and the first's after it. With placed frames on one side
+/// only, or too few of them around it for the quadratic, it takes the nearest placed
+/// frame's pose.
+fn between_placed(
+    own: &[Option<Pose>],
+    screens: &[Option<ScreenInCamera>],
+    raw: &[(f64, Vector3<f64>)],
+    k: usize,
+    window: usize,
+) -> Pose {
+    let before = (0..k).rev().find(|&j| own[j].is_some());
+    let after = (k + 1..own.len()).find(|&j| own[j].is_some());
+    let nearest = match (before, after) {
+        (Some(b), Some(a)) => {
+            if k - b <= a - k {
+                b
+            } else {
+                a
+            }
+        }
+        (Some(j), None) | (None, Some(j)) => j,
+        (None, None) => return Pose::at([0.0; 3]),
+    };
+    let fallback = own[nearest].unwrap_or_else(|| Pose::at([0.0; 3]));
+    let (Some(b), Some(a)) = (before, after) else {
+        return fallback;
+    };
+    let (Some(sb), Some(sa), Some(position)) = (
+        screens[b],
+        screens[a],
+        smoothed_position(raw, k as f64, window),
+    ) else {
+        return fallback;
+    };
+    let t = (k - b) as f64 / (a - b) as f64;
+    let blend = |u: Vector3<f64>, v: Vector3<f64>| u.normalize() * (1.0 - t) + v.normalize() * t;
+    let x = blend(
+        sb.axes.column(0).into_owned(),
+        sa.axes.column(0).into_owned(),
+    );
+    looking_at(blend(sb.centre, sa.centre), x, position)
+}
+
 /// The pose at `position` (world, the screen's frame) that sees the screen's centre along
-/// the direction `seen` observed it, with the screen's x axis as `seen` observed it
-/// turned about that direction (TRIAD: the first pair of directions held exactly).
-fn looking_at_screen(seen: &ScreenInCamera, position: Vector3<f64>) -> Pose {
+/// the camera-frame direction `centre`, with the screen's x axis seen along `x_axis` turned
+/// about that direction (TRIAD: the first pair of directions held exactly).
+fn looking_at(centre: Vector3<f64>, x_axis: Vector3<f64>, position: Vector3<f64>) -> Pose {
     let triad = |primary: Vector3<f64>, secondary: Vector3<f64>| {
         let a = primary.normalize();
         let b = a.cross(&secondary);
@@ -573,7 +670,7 @@ fn looking_at_screen(seen: &ScreenInCamera, position: Vector3<f64>) -> Pose {
         };
         Matrix3::from_columns(&[a, b, a.cross(&b)])
     };
-    let camera = triad(seen.centre, seen.axes.column(0).into_owned());
+    let camera = triad(centre, x_axis);
     let world = triad(-position, Vector3::x());
     let rotation = world * camera.transpose();
     let mut iso = nalgebra::Isometry3::identity();
@@ -691,6 +788,63 @@ mod tests {
             "{}",
             r.angle
         );
+    }
+
+    #[test]
+    fn a_frame_without_a_screen_is_placed_on_the_sweep_between_its_neighbours() {
+        // A sweep on an arc 0.6 m around the screen's centre, each sensor aimed a little
+        // beside it; frame 5 found no screen.
+        let truth: Vec<Pose> = (0..11)
+            .map(|k| {
+                let a = -0.5 + 0.1 * k as f64;
+                let eye = nalgebra::Point3::new(0.6 * a.sin(), 0.05 + 0.01 * a, -0.6 * a.cos());
+                let target = nalgebra::Point3::new(0.02 * a, -0.01, 0.0);
+                let iso = nalgebra::Isometry3::face_towards(&eye, &target, &-Vector3::y());
+                Pose::from_isometry(&iso)
+            })
+            .collect();
+        let seen = |p: &Pose| ScreenInCamera {
+            centre: p.world_to_camera(&Vector3::zeros()),
+            axes: p
+                .isometry()
+                .rotation
+                .inverse()
+                .to_rotation_matrix()
+                .into_inner(),
+            size: [0.15, 0.07],
+        };
+        let mut own: Vec<Option<Pose>> = truth.iter().copied().map(Some).collect();
+        let mut screens: Vec<Option<ScreenInCamera>> =
+            truth.iter().map(|p| Some(seen(p))).collect();
+        own[5] = None;
+        screens[5] = None;
+        let raw: Vec<(f64, Vector3<f64>)> = (0..11)
+            .filter(|&k| k != 5)
+            .map(|k| (k as f64, truth[k].position()))
+            .collect();
+        // Placed as seen, the others come back as they are.
+        let again = looking_at(
+            seen(&truth[4]).centre,
+            seen(&truth[4]).axes.column(0).into_owned(),
+            truth[4].position(),
+        );
+        let (dt, dr) = again.difference(&truth[4]);
+        assert!(dt < 1e-12 && dr < 1e-9, "{dt} m, {dr} deg");
+        let placed = between_placed(&own, &screens, &raw, 5, 3);
+        let (dt, dr) = placed.difference(&truth[5]);
+        assert!(
+            dt < 0.001 && dr < 0.1,
+            "{} mm, {dr} deg from the true pose",
+            1000.0 * dt
+        );
+        // The nearest neighbour's pose, as frames without a screen took before, is 60 mm off.
+        let (dt, _) = truth[4].difference(&truth[5]);
+        assert!(dt > 0.05, "{dt}");
+        // With placed frames on one side only, the nearest one's pose.
+        own[10] = None;
+        screens[10] = None;
+        let end = between_placed(&own, &screens, &raw, 10, 3);
+        assert_eq!(end, truth[9]);
     }
 
     #[test]

@@ -245,6 +245,25 @@ fn a_bundle_without_poses_gets_them_from_the_screen() {
         median < 2.0 && worst < 5.0,
         "corners {median:.2} px off (median), {worst:.2} px at most"
     );
+    // The direction each placed sensor sees the screen's centre from (the world's origin)
+    // is the exact pose's to a few degrees: the tilt comes from the wall behind the screen.
+    // From the outline alone it was 7.4 degrees off (median) and 11.7 at most. (The wall's
+    // direction in the screen's frame is a median over only 12 outlines here; over a
+    // 120-frame sweep the error is about a degree.)
+    assert!(report.levelled >= 10, "{report:?}");
+    let mut tilts: Vec<f64> = data
+        .poses
+        .iter()
+        .zip(&exact)
+        .map(|(p, t)| p.position().angle(&t.position()).to_degrees())
+        .collect();
+    tilts.sort_by(f64::total_cmp);
+    let (median, worst) = (tilts[tilts.len() / 2], tilts[tilts.len() - 1]);
+    eprintln!("seen from {median:.2} deg off the exact direction (median), {worst:.2} at most");
+    assert!(
+        median < 4.5 && worst < 6.5,
+        "seen from {median:.2} deg off (median), {worst:.2} at most"
+    );
     // Rays gathered from those poses meet the screen: training can start from them.
     assert!(data.training_set().rays.len() > 10_000);
 }

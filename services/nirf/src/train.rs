@@ -107,6 +107,9 @@ struct TrainReport {
     /// Whether the bundle had no poses and they were found from the data (in the screen's
     /// frame, the simulator's world frame too).
     poses_from_data: bool,
+    /// How those poses were found (frames placed from their own screen, frames whose tilt
+    /// the wall behind it gave); null when the bundle had poses.
+    pose_init: Option<nirf_field::pose_init::InitReport>,
     /// Median size of the refinement's corrections over frames: rotation (milliradians) and
     /// translation (millimetres); null without refinement.
     pose_correction_median_mrad: Option<f64>,
@@ -248,6 +251,7 @@ pub fn run_train(args: TrainArgs) -> anyhow::Result<()> {
         screen_reprojection_spread_unrefined_px: spread_unrefined,
         pose_refined: refined,
         poses_from_data: data.pose_init.is_some(),
+        pose_init: data.pose_init.clone(),
         pose_correction_median_mrad: corrections.map(|c| c.0),
         pose_correction_median_mm: corrections.map(|c| c.1),
         checkpoint: args.out.display().to_string(),

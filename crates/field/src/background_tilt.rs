@@ -1,0 +1,419 @@
+//! The tilt of a scan without poses, from the wall behind the screen.
+//!
+//! A frame's outline (a phone's is some 70 x 35 pixels, seen in near weak perspective) fixes
+//! where the screen is and how it is turned in its plane, but its tilt only to a few degrees,
+//! and that error drifts slowly along the sweep: the placed sensors then see the screen from
+//! directions a few degrees off, which a glossy panel's view-dependent streaks cannot bear.
+//! The background behind the screen (a wall) is bright, opaque and fills most of the image,
+//! so the plane fitted to its depth fixes its normal in the camera's frame to a fraction of
+//! a degree in every frame.
+//!
+//! The wall need not be parallel to the screen, only fixed to it: its normal in the screen's
+//! frame is one direction for the whole scan. That direction is the median over the frames
+//! of what each frame's outline says it is, so that the outline's errors, which differ from
+//! frame to frame, cancel. Each frame's screen is then turned by the least rotation that
+//! takes that direction, through the frame's own axes, onto the wall normal the frame
+//! measures: its tilt comes from the wall, its turn in the plane (about the normal, to first
+//! order untouched) and its centre from the outline.
+//!
+//! A scan whose frames show no such plane (too few background pixels, or no plane among
+//! them) keeps its outlines' tilt.
+
+use nalgebra::{Rotation3, Vector3};
+use nirf_tof::phasor::PhaseOutputs;
+use nirf_tof::{PhaseFrame, Pose, SensorSpec};
+
+use crate::pose_init::ScreenInCamera;
+use crate::slab::{ScreenPoint, fit_plane, pixel_ray};
+
+/// Background pixels lie at least this far beyond the screen's plane along their ray, metres:
+/// the panel, its bezel and a stand at the screen's depth are left out (a TV hangs some 8 cm
+/// in front of its wall).
+const BEHIND_SCREEN_M: f64 = 0.03;
+
+/// Pixels within this share of the screen's size beyond its rectangle are left out too: a
+/// translucent panel shows the wall through it, dimmed and mixed with its own return.
+const SCREEN_MARGIN: f64 = 0.25;
+
+/// Every this many pixels along each image axis is used: a wall's plane is fixed to far
+/// better than a degree by a quarter of its pixels.
+const STRIDE: usize = 2;
+
+/// A frame's background plane needs at least this many pixels kept by the fit.
+const MIN_KEPT: usize = 400;
+
+/// ... and at least this share of the pixels offered: fewer, and the plane is one object
+/// among several, not the background.
+const MIN_KEPT_SHARE: f64 = 0.5;
+
+/// The share of the amplitude's variation over a wall that its position must leave
+/// unexplained (its texture) for the amplitude-related error to be fitted beside the tilt.
+const MIN_OWN_AMPLITUDE_SHARE: f64 = 0.1;
+
+/// Frames that need to show the background plane before a scan's tilt is taken from it.
+const MIN_FRAMES: usize = 3;
+
+/// The normal, in the camera's frame and pointing away from the sensor, of the plane fitted
+/// to the depth of `frame`'s background: its valid, unsaturated pixels beyond `screen`'s
+/// plane and outside its rectangle. `None` when the background shows no plane.
+pub(crate) fn background_normal(
+    spec: &SensorSpec,
+    frame: &PhaseFrame,
+    screen: &ScreenInCamera,
+) -> Option<Vector3<f64>> {
+    let at_origin = Pose::at([0.0; 3]);
+    let (w, h) = (spec.width as usize, spec.height as usize);
+    let normal = screen.axes.column(2).into_owned();
+    let (ex, ey) = (
+        screen.axes.column(0).into_owned(),
+        screen.axes.column(1).into_owned(),
+    );
+    let half = [
+        screen.size[0] * (0.5 + SCREEN_MARGIN),
+        screen.size[1] * (0.5 + SCREEN_MARGIN),
+    ];
+    let plane_offset = screen.centre.dot(&normal);
+    let mut points = Vec::new();
+    for v in (0..h).step_by(STRIDE) {
+        for u in (0..w).step_by(STRIDE) {
+            let i = v * w + u;
+            if i >= frame.p1.len() || !frame.valid[i] || frame.saturated[i] {
+                continue;
+            }
+            let (o, d) = pixel_ray(spec, &at_origin, u as f64, v as f64);
+            let along = d.dot(&normal);
+            if along <= 0.05 {
+                continue;
+            }
+            let crossing = plane_offset / along;
+            let on_plane = d * crossing - screen.centre;
+            if on_plane.dot(&ex).abs() < half[0] && on_plane.dot(&ey).abs() < half[1] {
+                continue;
+            }
+            let po = PhaseOutputs {
+                p1: f64::from(frame.p1[i]),
+                p2: f64::from(frame.p2[i]),
+            };
+            let a = po.amplitude();
+            let distance = po.distance_m(spec.modulation_hz);
+            if a <= 0.0 || distance < crossing + BEHIND_SCREEN_M / along {
+                continue;
+            }
+            points.push(ScreenPoint {
+                origin: o,
+                ray: d,
+                distance,
+                weight: a * a,
+                capped: a * a,
+            });
+        }
+    }
+    if points.len() < MIN_KEPT {
+        return None;
+    }
+    // As for the screen, a few bright pixels (a glossy wall's highlight, saturated nearly)
+    // must not outweigh the rest.
+    let mut amps: Vec<f64> = points.iter().map(|q| q.weight.sqrt()).collect();
+    amps.sort_by(f64::total_cmp);
+    let cap = 3.0 * amps[amps.len() / 2];
+    for q in &mut points {
+        q.capped = q.weight.min(cap * cap);
+    }
+    let fit = fit_plane(&points, normal)?;
+    if fit.kept.len() < MIN_KEPT || (fit.kept.len() as f64) < MIN_KEPT_SHARE * points.len() as f64 {
+        return None;
+    }
+    let (origin, normal) = with_amplitude_walk(&fit.kept, fit.origin, fit.normal)?;
+    let mut n = normal.normalize();
+    if n.dot(&origin) < 0.0 {
+        n = -n;
+    }
+    n.iter().all(|c| c.is_finite()).then_some(n)
+}
+
+/// Gauss-Newton rounds of the plane through `points` with a distance error linear in each
+/// pixel's amplitude: a ToF sensor reads bright returns a little off (the amplitude-related
+/// phase error), and seen obliquely a wall is brighter on its near side, so that error alone
+/// would tilt the plane by about a degree. The wall's texture, which changes the amplitude
+/// from pixel to pixel at one distance, is what separates the two. Returns the plane's
+/// point and normal.
+fn with_amplitude_walk(
+    points: &[ScreenPoint],
+    origin: Vector3<f64>,
+    normal: Vector3<f64>,
+) -> Option<(Vector3<f64>, Vector3<f64>)> {
+    let mut amps: Vec<f64> = points.iter().map(|q| q.weight.sqrt()).collect();
+    amps.sort_by(f64::total_cmp);
+    let reference = *amps.get(amps.len() / 2)?;
+    if reference <= 0.0 {
+        return None;
+    }
+    let (start_origin, start_normal) = (origin, normal);
+    let (mut origin, mut normal, mut walk) = (origin, normal.normalize(), 0.0);
+    for _ in 0..6 {
+        let helper = if normal.x.abs() < 0.9 {
+            Vector3::x()
+        } else {
+            Vector3::y()
+        };
+        let x = (helper - normal * helper.dot(&normal)).normalize();
+        let y = normal.cross(&x);
+        let mut m = nalgebra::Matrix4::<f64>::zeros();
+        let mut rhs = nalgebra::Vector4::<f64>::zeros();
+        for q in points {
+            let along = q.ray.dot(&normal);
+            if along.abs() < 0.05 {
+                continue;
+            }
+            let g = q.weight.sqrt() / reference - 1.0;
+            let s0 = (origin - q.origin).dot(&normal) / along;
+            let crossing = q.origin + q.ray * s0 - origin;
+            let v = nalgebra::Vector4::new(crossing.dot(&x), crossing.dot(&y), 1.0, g * along);
+            let displacement = (q.distance - walk * g - s0) * along;
+            let w = q.capped / (along * along);
+            m += v * v.transpose() * w;
+            rhs += v * (displacement * w);
+        }
+        // Where the amplitude follows from the position alone (a wall without texture), the
+        // walk and the tilt cannot be told apart: the plane is then left as it was fitted.
+        let geometry = m.fixed_view::<3, 3>(0, 0).into_owned().try_inverse()?;
+        let cross = m.fixed_view::<3, 1>(0, 3).into_owned();
+        let own = m[(3, 3)] - (cross.transpose() * geometry * cross)[(0, 0)];
+        let textured = own > MIN_OWN_AMPLITUDE_SHARE * m[(3, 3)];
+        if !textured {
+            return Some((start_origin, start_normal));
+        }
+        let sol = m.try_inverse()? * rhs;
+        origin += normal * sol.z;
+        normal = (normal - x * sol.x - y * sol.y).normalize();
+        walk += sol.w;
+    }
+    Some((origin, normal))
+}
+
+/// What [`level_to_background`] did.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct Levelling {
+    /// Frames whose screen was turned to the background's tilt.
+    pub turned: usize,
+    /// The median angle those frames were turned by, radians.
+    pub median_turn_rad: f64,
+}
+
+/// Turns each frame's screen (`screens[k]`) to the tilt the background's normal in that
+/// frame (`walls[k]`) gives it. The background's normal in the screen's frame is the median
+/// over the frames whose screen came from its outline's four sides (`outlined[k]`): a frame
+/// where they were not all found (the specular highlight over the panel, seen head on) has
+/// only its dark pixels' plane, tilted by up to tens of degrees, and takes the wall's tilt
+/// without a say in it. Frames without a background plane, and all frames when fewer than
+/// [`MIN_FRAMES`] outlined ones show one, are left as they are.
+pub fn level_to_background(
+    screens: &mut [Option<ScreenInCamera>],
+    walls: &[Option<Vector3<f64>>],
+    outlined: &[bool],
+) -> Levelling {
+    let in_screen: Vec<Vector3<f64>> = screens
+        .iter()
+        .zip(walls)
+        .zip(outlined)
+        .filter(|(_, o)| **o)
+        .filter_map(|((s, w), _)| Some(s.as_ref()?.axes.transpose() * w.as_ref()?))
+        .collect();
+    if in_screen.len() < MIN_FRAMES {
+        return Levelling::default();
+    }
+    let median = |mut v: Vec<f64>| {
+        v.sort_by(f64::total_cmp);
+        v[v.len() / 2]
+    };
+    let wall = Vector3::new(
+        median(in_screen.iter().map(|n| n.x).collect()),
+        median(in_screen.iter().map(|n| n.y).collect()),
+        median(in_screen.iter().map(|n| n.z).collect()),
+    );
+    if wall.norm() < 1e-6 {
+        return Levelling::default();
+    }
+    let wall = wall.normalize();
+    let mut turns = Vec::new();
+    for (screen, measured) in screens.iter_mut().zip(walls) {
+        let (Some(s), Some(m)) = (screen.as_mut(), measured) else {
+            continue;
+        };
+        let predicted = s.axes * wall;
+        let Some(turn) = Rotation3::rotation_between(&predicted, m) else {
+            continue;
+        };
+        s.axes = turn.matrix() * s.axes;
+        turns.push(turn.angle());
+    }
+    Levelling {
+        turned: turns.len(),
+        median_turn_rad: if turns.is_empty() { 0.0 } else { median(turns) },
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use nalgebra::Matrix3;
+
+    fn screen(tilt: Rotation3<f64>) -> ScreenInCamera {
+        ScreenInCamera {
+            centre: Vector3::new(0.0, 0.0, 0.6),
+            axes: tilt.matrix() * Matrix3::identity(),
+            size: [0.15, 0.07],
+        }
+    }
+
+    #[test]
+    fn screens_take_the_tilt_of_a_wall_at_a_fixed_angle_to_them() {
+        // The wall is turned 10 degrees about the screen's y axis from the screen; each
+        // frame's camera sees both from its own rotation, and each outline's tilt is off
+        // by its own few degrees.
+        let wall_in_screen = Rotation3::from_axis_angle(&Vector3::y_axis(), 0.17) * Vector3::z();
+        let cameras: Vec<Rotation3<f64>> = (0..10)
+            .map(|k| {
+                Rotation3::from_euler_angles(0.05 * (k as f64 - 4.0), 0.1 - 0.02 * k as f64, 0.0)
+            })
+            .collect();
+        // The outlines' errors about the screen's x and y, spread about zero; frame 4 has no
+        // outline, and its dark pixels' plane is 40 degrees off.
+        let about_x = [-0.06, -0.04, -0.02, 0.0, 0.7, 0.02, 0.04, 0.06, 0.01, -0.01];
+        let about_y = [0.03, -0.05, 0.0, 0.05, 0.0, -0.03, 0.01, -0.01, 0.02, -0.02];
+        let errors: Vec<Rotation3<f64>> = about_x
+            .iter()
+            .zip(&about_y)
+            .map(|(&x, &y)| Rotation3::from_euler_angles(x, y, 0.0))
+            .collect();
+        let outlined: Vec<bool> = (0..10).map(|k| k != 4).collect();
+        let mut screens: Vec<Option<ScreenInCamera>> = cameras
+            .iter()
+            .zip(&errors)
+            .map(|(c, e)| Some(screen(e * c)))
+            .collect();
+        let walls: Vec<Option<Vector3<f64>>> =
+            cameras.iter().map(|c| Some(c * wall_in_screen)).collect();
+        // Each frame's screen normal taken back into the world: one direction, were the
+        // screens right.
+        let world_normals = |screens: &[Option<ScreenInCamera>]| -> Vec<Vector3<f64>> {
+            screens
+                .iter()
+                .zip(&cameras)
+                .map(|(s, c)| c.inverse() * s.as_ref().expect("screen").axes.column(2).into_owned())
+                .collect()
+        };
+        let spread = |normals: &[Vector3<f64>]| {
+            normals
+                .iter()
+                .flat_map(|a| normals.iter().map(move |b| a.angle(b)))
+                .fold(0.0, f64::max)
+        };
+        let before = spread(&world_normals(&screens));
+        assert!(before > 0.6, "the screens disagree by {before} rad");
+        let done = level_to_background(&mut screens, &walls, &outlined);
+        assert_eq!(done.turned, 10);
+        assert!(done.median_turn_rad > 0.02, "{done:?}");
+        let after = world_normals(&screens);
+        for (k, n) in after.iter().enumerate() {
+            // The median over the frames of the outlines' errors is not quite zero, so a
+            // common remainder stays; what varied from frame to frame is gone.
+            let off = n.angle(&Vector3::z());
+            assert!(off < 0.03, "frame {k}: {off} rad from the true normal");
+        }
+        assert!(
+            spread(&after) < before / 5.0,
+            "the screens' normals still spread by {} rad in the world (before: {before})",
+            spread(&after)
+        );
+    }
+
+    #[test]
+    fn a_wall_read_off_where_it_is_bright_keeps_its_tilt() {
+        use nirf_tof::seeded_rng::SeededRng;
+        // A wall 0.8 m away, turned 30 degrees about y; its amplitude falls off across the
+        // image (brighter on the near side) and varies with its texture, and every pixel
+        // reads 20 mm per unit of relative amplitude too far, plus 5 mm of noise.
+        let normal = Vector3::new(0.5f64.sin(), 0.0, 0.5f64.cos());
+        let origin = Vector3::new(0.0, 0.0, 0.8);
+        let mut rng = SeededRng::new(7, &[1]);
+        let mut points = Vec::new();
+        for i in 0..60 {
+            for j in 0..40 {
+                let ray = Vector3::new(
+                    -0.4 + 0.8 * i as f64 / 59.0,
+                    -0.3 + 0.6 * j as f64 / 39.0,
+                    1.0,
+                )
+                .normalize();
+                let s = origin.dot(&normal) / ray.dot(&normal);
+                let a = 1000.0 * (1.0 - 0.8 * ray.x) * rng.range(0.6, 1.4);
+                let distance = s + 0.02 * (a / 1000.0 - 1.0) + 0.005 * rng.normal();
+                points.push(ScreenPoint {
+                    origin: Vector3::zeros(),
+                    ray,
+                    distance,
+                    weight: a * a,
+                    capped: a * a,
+                });
+            }
+        }
+        let plain = fit_plane(&points, Vector3::z()).expect("a plane");
+        let plain_off = plain.normal.angle(&normal).to_degrees();
+        let (_, fitted) =
+            with_amplitude_walk(&plain.kept, plain.origin, plain.normal).expect("a plane");
+        let off = fitted.angle(&normal).to_degrees();
+        assert!(plain_off > 0.3, "without the walk term {plain_off} deg off");
+        assert!(
+            off < 0.1,
+            "{off} deg off (without the walk term {plain_off})"
+        );
+    }
+
+    #[test]
+    fn a_wall_without_texture_keeps_its_plain_fit() {
+        // The amplitude follows the position alone: the walk term would be the tilt's twin.
+        let normal = Vector3::new(0.3f64.sin(), 0.0, 0.3f64.cos());
+        let origin = Vector3::new(0.0, 0.0, 0.8);
+        let mut points = Vec::new();
+        for i in 0..30 {
+            for j in 0..20 {
+                let ray = Vector3::new(
+                    -0.4 + 0.8 * i as f64 / 29.0,
+                    -0.3 + 0.6 * j as f64 / 19.0,
+                    1.0,
+                )
+                .normalize();
+                let s = origin.dot(&normal) / ray.dot(&normal);
+                let a = 1000.0 * (1.0 - 0.8 * ray.x);
+                points.push(ScreenPoint {
+                    origin: Vector3::zeros(),
+                    ray,
+                    distance: s,
+                    weight: a * a,
+                    capped: a * a,
+                });
+            }
+        }
+        let start = normal + Vector3::new(0.0, 0.01, 0.0);
+        let (_, n) = with_amplitude_walk(&points, origin, start).expect("a plane");
+        assert!((n - start).norm() < 1e-12, "{n:?} against {start:?}");
+    }
+
+    #[test]
+    fn too_few_frames_with_a_wall_leave_the_screens_as_they_are() {
+        let tilt = Rotation3::from_euler_angles(0.05, 0.0, 0.0);
+        // Three frames show the wall, but one has no screen and one no outline.
+        let mut screens = vec![
+            Some(screen(tilt)),
+            Some(screen(tilt)),
+            None,
+            Some(screen(tilt)),
+        ];
+        let walls = vec![Some(Vector3::z()); 4];
+        let done = level_to_background(&mut screens, &walls, &[true, true, true, false]);
+        assert_eq!(done, Levelling::default());
+        let s = screens[0].as_ref().expect("screen");
+        assert!((s.axes - tilt.matrix()).norm() < 1e-12);
+    }
+}
