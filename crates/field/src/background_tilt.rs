@@ -24,7 +24,7 @@ use nirf_tof::phasor::PhaseOutputs;
 use nirf_tof::{PhaseFrame, Pose, SensorSpec};
 
 use crate::pose_init::ScreenInCamera;
-use crate::slab::{ScreenPoint, fit_plane, pixel_ray};
+use crate::slab::{ScreenPoint, cap_weights, fit_plane, pixel_ray, plane_basis};
 
 /// Background pixels lie at least this far beyond the screen's plane along their ray, metres:
 /// the panel, its bezel and a stand at the screen's depth are left out (a TV hangs some 8 cm
@@ -113,12 +113,7 @@ pub(crate) fn background_normal(
     }
     // As for the screen, a few bright pixels (a glossy wall's highlight, saturated nearly)
     // must not outweigh the rest.
-    let mut amps: Vec<f64> = points.iter().map(|q| q.weight.sqrt()).collect();
-    amps.sort_by(f64::total_cmp);
-    let cap = 3.0 * amps[amps.len() / 2];
-    for q in &mut points {
-        q.capped = q.weight.min(cap * cap);
-    }
+    cap_weights(&mut points);
     let fit = fit_plane(&points, normal)?;
     if fit.kept.len() < MIN_KEPT || (fit.kept.len() as f64) < MIN_KEPT_SHARE * points.len() as f64 {
         return None;
@@ -151,13 +146,7 @@ fn with_amplitude_walk(
     let (start_origin, start_normal) = (origin, normal);
     let (mut origin, mut normal, mut walk) = (origin, normal.normalize(), 0.0);
     for _ in 0..6 {
-        let helper = if normal.x.abs() < 0.9 {
-            Vector3::x()
-        } else {
-            Vector3::y()
-        };
-        let x = (helper - normal * helper.dot(&normal)).normalize();
-        let y = normal.cross(&x);
+        let (x, y) = plane_basis(&normal);
         let mut m = nalgebra::Matrix4::<f64>::zeros();
         let mut rhs = nalgebra::Vector4::<f64>::zeros();
         for q in points {
@@ -328,36 +317,50 @@ mod tests {
         );
     }
 
-    #[test]
-    fn a_wall_read_off_where_it_is_bright_keeps_its_tilt() {
-        use nirf_tof::seeded_rng::SeededRng;
-        // A wall 0.8 m away, turned 30 degrees about y; its amplitude falls off across the
-        // image (brighter on the near side) and varies with its texture, and every pixel
-        // reads 20 mm per unit of relative amplitude too far, plus 5 mm of noise.
-        let normal = Vector3::new(0.5f64.sin(), 0.0, 0.5f64.cos());
+    /// A wall 0.8 m in front of the sensor with unit `normal`, seen by a grid of `columns`
+    /// x `rows` rays over 0.8 x 0.6 of the image plane; `read` gives each ray's amplitude and
+    /// the distance it reads beyond the wall.
+    fn wall_points(
+        normal: Vector3<f64>,
+        columns: usize,
+        rows: usize,
+        mut read: impl FnMut(&Vector3<f64>) -> (f64, f64),
+    ) -> Vec<ScreenPoint> {
         let origin = Vector3::new(0.0, 0.0, 0.8);
-        let mut rng = SeededRng::new(7, &[1]);
         let mut points = Vec::new();
-        for i in 0..60 {
-            for j in 0..40 {
+        for i in 0..columns {
+            for j in 0..rows {
                 let ray = Vector3::new(
-                    -0.4 + 0.8 * i as f64 / 59.0,
-                    -0.3 + 0.6 * j as f64 / 39.0,
+                    -0.4 + 0.8 * i as f64 / (columns - 1) as f64,
+                    -0.3 + 0.6 * j as f64 / (rows - 1) as f64,
                     1.0,
                 )
                 .normalize();
-                let s = origin.dot(&normal) / ray.dot(&normal);
-                let a = 1000.0 * (1.0 - 0.8 * ray.x) * rng.range(0.6, 1.4);
-                let distance = s + 0.02 * (a / 1000.0 - 1.0) + 0.005 * rng.normal();
+                let (a, beyond) = read(&ray);
                 points.push(ScreenPoint {
                     origin: Vector3::zeros(),
                     ray,
-                    distance,
+                    distance: origin.dot(&normal) / ray.dot(&normal) + beyond,
                     weight: a * a,
                     capped: a * a,
                 });
             }
         }
+        points
+    }
+
+    #[test]
+    fn a_wall_read_off_where_it_is_bright_keeps_its_tilt() {
+        use nirf_tof::seeded_rng::SeededRng;
+        // The wall turned 30 degrees about y; its amplitude falls off across the image
+        // (brighter on the near side) and varies with its texture, and every pixel reads
+        // 20 mm per unit of relative amplitude too far, plus 5 mm of noise.
+        let normal = Vector3::new(0.5f64.sin(), 0.0, 0.5f64.cos());
+        let mut rng = SeededRng::new(7, &[1]);
+        let points = wall_points(normal, 60, 40, |ray| {
+            let a = 1000.0 * (1.0 - 0.8 * ray.x) * rng.range(0.6, 1.4);
+            (a, 0.02 * (a / 1000.0 - 1.0) + 0.005 * rng.normal())
+        });
         let plain = fit_plane(&points, Vector3::z()).expect("a plane");
         let plain_off = plain.normal.angle(&normal).to_degrees();
         let (_, fitted) =
@@ -374,28 +377,9 @@ mod tests {
     fn a_wall_without_texture_keeps_its_plain_fit() {
         // The amplitude follows the position alone: the walk term would be the tilt's twin.
         let normal = Vector3::new(0.3f64.sin(), 0.0, 0.3f64.cos());
-        let origin = Vector3::new(0.0, 0.0, 0.8);
-        let mut points = Vec::new();
-        for i in 0..30 {
-            for j in 0..20 {
-                let ray = Vector3::new(
-                    -0.4 + 0.8 * i as f64 / 29.0,
-                    -0.3 + 0.6 * j as f64 / 19.0,
-                    1.0,
-                )
-                .normalize();
-                let s = origin.dot(&normal) / ray.dot(&normal);
-                let a = 1000.0 * (1.0 - 0.8 * ray.x);
-                points.push(ScreenPoint {
-                    origin: Vector3::zeros(),
-                    ray,
-                    distance: s,
-                    weight: a * a,
-                    capped: a * a,
-                });
-            }
-        }
+        let points = wall_points(normal, 30, 20, |ray| (1000.0 * (1.0 - 0.8 * ray.x), 0.0));
         let start = normal + Vector3::new(0.0, 0.01, 0.0);
+        let origin = Vector3::new(0.0, 0.0, 0.8);
         let (_, n) = with_amplitude_walk(&points, origin, start).expect("a plane");
         assert!((n - start).norm() < 1e-12, "{n:?} against {start:?}");
     }

@@ -318,6 +318,31 @@ impl ScreenPoint {
     }
 }
 
+/// Two unit vectors that span the plane of unit normal `n`, with `n` a right-handed frame.
+pub(crate) fn plane_basis(n: &Vector3<f64>) -> (Vector3<f64>, Vector3<f64>) {
+    let helper = if n.x.abs() < 0.9 {
+        Vector3::x()
+    } else {
+        Vector3::y()
+    };
+    let x = (helper - n * helper.dot(n)).normalize();
+    (x, n.cross(&x))
+}
+
+/// Caps each point's fit weight at that of three times the points' median amplitude: the
+/// few bright pixels beside a highlight would otherwise outweigh the rest.
+pub(crate) fn cap_weights(points: &mut [ScreenPoint]) {
+    let mut amps: Vec<f64> = points.iter().map(|q| q.weight.sqrt()).collect();
+    amps.sort_by(f64::total_cmp);
+    let Some(&median) = amps.get(amps.len() / 2) else {
+        return;
+    };
+    let cap = 3.0 * median;
+    for q in points {
+        q.capped = q.weight.min(cap * cap);
+    }
+}
+
 /// One Gauss-Newton step of the plane fit: the measured distances' noise lies along the rays,
 /// so each point's displacement from the current plane along the normal is regressed on where
 /// its ray crosses that plane, which the pose and pixel give exactly (no noise in the
@@ -328,13 +353,7 @@ fn refine_plane(
     normal: Vector3<f64>,
 ) -> Option<(Vector3<f64>, Vector3<f64>)> {
     let n = normal.normalize();
-    let helper = if n.x.abs() < 0.9 {
-        Vector3::x()
-    } else {
-        Vector3::y()
-    };
-    let x = (helper - n * helper.dot(&n)).normalize();
-    let y = n.cross(&x);
+    let (x, y) = plane_basis(&n);
     let mut m = Matrix3::zeros();
     let mut rhs = Vector3::zeros();
     for q in points {
@@ -479,12 +498,7 @@ pub(crate) fn screen_points(
             refusal_summary(&refused)
         )));
     }
-    let mut amps: Vec<f64> = points.iter().map(|q| q.weight.sqrt()).collect();
-    amps.sort_by(f64::total_cmp);
-    let cap = 3.0 * amps[amps.len() / 2];
-    for q in &mut points {
-        q.capped = q.weight.min(cap * cap);
-    }
+    cap_weights(&mut points);
     Ok(points)
 }
 
