@@ -20,7 +20,6 @@
 //! them) keeps its outlines' tilt.
 
 use nalgebra::{Rotation3, Vector3};
-use nirf_tof::phasor::PhaseOutputs;
 use nirf_tof::{PhaseFrame, Pose, SensorSpec};
 
 use crate::pose_init::ScreenInCamera;
@@ -90,22 +89,13 @@ pub(crate) fn background_normal(
             if on_plane.dot(&ex).abs() < half[0] && on_plane.dot(&ey).abs() < half[1] {
                 continue;
             }
-            let po = PhaseOutputs {
-                p1: f64::from(frame.p1[i]),
-                p2: f64::from(frame.p2[i]),
+            let Some(q) = ScreenPoint::measured(o, d, frame, i, spec.modulation_hz) else {
+                continue;
             };
-            let a = po.amplitude();
-            let distance = po.distance_m(spec.modulation_hz);
-            if a <= 0.0 || distance < crossing + BEHIND_SCREEN_M / along {
+            if q.distance < crossing + BEHIND_SCREEN_M / along {
                 continue;
             }
-            points.push(ScreenPoint {
-                origin: o,
-                ray: d,
-                distance,
-                weight: a * a,
-                capped: a * a,
-            });
+            points.push(q);
         }
     }
     if points.len() < MIN_KEPT {

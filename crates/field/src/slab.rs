@@ -313,6 +313,30 @@ pub(crate) struct ScreenPoint {
 }
 
 impl ScreenPoint {
+    /// Pixel `i` of `frame` seen along the ray from `origin` in direction `ray`: its distance
+    /// from its phase outputs at `modulation_hz`, weighted by its amplitude squared (not yet
+    /// capped). `None` when it returned no light.
+    pub(crate) fn measured(
+        origin: Vector3<f64>,
+        ray: Vector3<f64>,
+        frame: &PhaseFrame,
+        i: usize,
+        modulation_hz: f64,
+    ) -> Option<Self> {
+        let po = PhaseOutputs {
+            p1: f64::from(*frame.p1.get(i)?),
+            p2: f64::from(*frame.p2.get(i)?),
+        };
+        let a = po.amplitude();
+        (a > 0.0).then(|| Self {
+            origin,
+            ray,
+            distance: po.distance_m(modulation_hz),
+            weight: a * a,
+            capped: a * a,
+        })
+    }
+
     fn point(&self) -> Vector3<f64> {
         self.origin + self.ray * self.distance
     }
@@ -464,21 +488,7 @@ pub(crate) fn screen_points(
             .filter(|(i, m)| **m && !frame.saturated[*i])
         {
             let (o, d) = pixel_ray(spec, pose, (i % w) as f64, (i / w) as f64);
-            let po = PhaseOutputs {
-                p1: f64::from(frame.p1[i]),
-                p2: f64::from(frame.p2[i]),
-            };
-            let a = po.amplitude();
-            if a > 0.0 {
-                let distance = po.distance_m(spec.modulation_hz);
-                points.push(ScreenPoint {
-                    origin: o,
-                    ray: d,
-                    distance,
-                    weight: a * a,
-                    capped: a * a,
-                });
-            }
+            points.extend(ScreenPoint::measured(o, d, frame, i, spec.modulation_hz));
         }
     }
     if points.len() < 100 {
