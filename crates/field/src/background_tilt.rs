@@ -1,4 +1,4 @@
-//! The tilt of a scan without poses, from the wall behind the screen.
+//! The tilt and range of a scan without poses, from the wall behind the screen.
 //!
 //! A frame's outline (a phone's is some 70 x 35 pixels, seen in near weak perspective) fixes
 //! where the screen is and how it is turned in its plane, but its tilt only to a few degrees,
@@ -16,8 +16,15 @@
 //! measures: its tilt comes from the wall, its turn in the plane (about the normal, to first
 //! order untouched) and its centre from the outline.
 //!
+//! The same plane fixes how far each frame's sensor is from the screen. The outline gives
+//! that range through its size in the image, which on a dim or textured wall (wood,
+//! cement) is a few percent off from frame to frame (measured: 7 to 8% rms on simulated
+//! wood and cement, 1.7% on paper); the screen's centre lies at one distance from the wall
+//! in every frame, so each frame's centre is moved along its ray to that distance from the
+//! wall it measures (0.2 to 2% rms on the same scans).
+//!
 //! A scan whose frames show no such plane (too few background pixels, or no plane among
-//! them) keeps its outlines' tilt.
+//! them) keeps its outlines' tilt and range.
 
 use nalgebra::{Rotation3, Vector3};
 use nirf_tof::{PhaseFrame, Pose, SensorSpec};
@@ -45,21 +52,41 @@ const MIN_KEPT: usize = 400;
 /// among several, not the background.
 const MIN_KEPT_SHARE: f64 = 0.5;
 
-/// The share of the amplitude's variation over a wall that its position must leave
-/// unexplained (its texture) for the amplitude-related error to be fitted beside the tilt.
-const MIN_OWN_AMPLITUDE_SHARE: f64 = 0.1;
+/// The share of the amplitude's variation over a wall that a linear function of its position
+/// must leave unexplained (its texture, and the illumination's radial fall-off) for the
+/// amplitude-related error to be fitted beside the tilt. Seen obliquely, a plain wall leaves
+/// 5 to 15%, and the walk is then still well fixed (measured on simulated paper walls: the
+/// normal within 0.1 degree in most frames where the plain plane is 0.3 to 0.9 off).
+const MIN_OWN_AMPLITUDE_SHARE: f64 = 0.02;
+
+/// Gauss-Newton rounds of the plane with its amplitude walk, each after a trimming but the
+/// first.
+const WALK_ROUNDS: usize = 8;
+
+/// A frame's range to its screen is taken from its wall only where that changes it by at
+/// most this share: more, and the wall's fit or the outline is not what it seems.
+const MAX_RANGE_CHANGE: f64 = 0.2;
 
 /// Frames that need to show the background plane before a scan's tilt is taken from it.
 const MIN_FRAMES: usize = 3;
 
-/// The normal, in the camera's frame and pointing away from the sensor, of the plane fitted
-/// to the depth of `frame`'s background: its valid, unsaturated pixels beyond `screen`'s
-/// plane and outside its rectangle. `None` when the background shows no plane.
-pub(crate) fn background_normal(
+/// The plane fitted to a frame's background, in the camera's frame.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(crate) struct BackgroundPlane {
+    /// Unit normal, pointing away from the sensor.
+    pub(crate) normal: Vector3<f64>,
+    /// The plane's distance from the sensor along the normal, metres.
+    pub(crate) offset: f64,
+}
+
+/// The plane, in the camera's frame, fitted to the depth of `frame`'s background: its
+/// valid, unsaturated pixels beyond `screen`'s plane and outside its rectangle. `None` when
+/// the background shows no plane.
+pub(crate) fn background_plane(
     spec: &SensorSpec,
     frame: &PhaseFrame,
     screen: &ScreenInCamera,
-) -> Option<Vector3<f64>> {
+) -> Option<BackgroundPlane> {
     let at_origin = Pose::at([0.0; 3]);
     let (w, h) = (spec.width as usize, spec.height as usize);
     let normal = screen.axes.column(2).into_owned();
@@ -108,20 +135,29 @@ pub(crate) fn background_normal(
     if fit.kept.len() < MIN_KEPT || (fit.kept.len() as f64) < MIN_KEPT_SHARE * points.len() as f64 {
         return None;
     }
-    let (origin, normal) = with_amplitude_walk(&fit.kept, fit.origin, fit.normal)?;
+    let (origin, normal) = with_amplitude_walk(&points, fit.origin, fit.normal)?;
     let mut n = normal.normalize();
     if n.dot(&origin) < 0.0 {
         n = -n;
     }
-    n.iter().all(|c| c.is_finite()).then_some(n)
+    let plane = BackgroundPlane {
+        normal: n,
+        offset: n.dot(&origin),
+    };
+    (n.iter().all(|c| c.is_finite()) && plane.offset.is_finite()).then_some(plane)
 }
 
 /// Gauss-Newton rounds of the plane through `points` with a distance error linear in each
 /// pixel's amplitude: a ToF sensor reads bright returns a little off (the amplitude-related
 /// phase error), and seen obliquely a wall is brighter on its near side, so that error alone
-/// would tilt the plane by about a degree. The wall's texture, which changes the amplitude
-/// from pixel to pixel at one distance, is what separates the two. Returns the plane's
-/// point and normal.
+/// would tilt the plane by about a degree. What separates the two is that the amplitude is
+/// not a linear function of where the ray meets the plane: the wall's texture, and the
+/// illumination's fall-off, which is radial about the sensor's axis. Each round trims on the
+/// residuals of the model with its walk: trimmed against the plain plane, the pixels that
+/// read farthest off (the brightest, and the darkest) go first, and the walk left in the
+/// rest is the part a tilt can mimic. `points` are every pixel offered; the plain fit's
+/// `origin` and `normal` start the rounds. Returns the plane's point and normal, or the
+/// plain fit where the amplitude follows the position alone.
 fn with_amplitude_walk(
     points: &[ScreenPoint],
     origin: Vector3<f64>,
@@ -133,18 +169,45 @@ fn with_amplitude_walk(
     if reference <= 0.0 {
         return None;
     }
+    let relative = |q: &ScreenPoint| q.weight.sqrt() / reference - 1.0;
+    // Distance read beyond the plane along the ray, less the walk, scaled by the expected
+    // noise (the amplitude's inverse); infinite for rays along the plane.
+    let residual = |q: &ScreenPoint, origin: &Vector3<f64>, normal: &Vector3<f64>, walk: f64| {
+        let along = q.ray.dot(normal);
+        if along.abs() < 0.05 {
+            return f64::INFINITY;
+        }
+        let s0 = (origin - q.origin).dot(normal) / along;
+        (q.distance - walk * relative(q) - s0) * q.weight.sqrt()
+    };
     let (start_origin, start_normal) = (origin, normal);
     let (mut origin, mut normal, mut walk) = (origin, normal.normalize(), 0.0);
-    for _ in 0..6 {
+    let mut kept: Vec<&ScreenPoint> = points.iter().collect();
+    for round in 0..WALK_ROUNDS {
+        if round >= 1 {
+            let mut z: Vec<f64> = kept
+                .iter()
+                .map(|q| residual(q, &origin, &normal, walk).abs())
+                .collect();
+            z.sort_by(f64::total_cmp);
+            let scale = 1.4826 * z[z.len() / 2];
+            kept = points
+                .iter()
+                .filter(|q| residual(q, &origin, &normal, walk).abs() < 3.0 * scale)
+                .collect();
+            if kept.len() < MIN_KEPT {
+                return None;
+            }
+        }
         let (x, y) = plane_basis(&normal);
         let mut m = nalgebra::Matrix4::<f64>::zeros();
         let mut rhs = nalgebra::Vector4::<f64>::zeros();
-        for q in points {
+        for q in &kept {
             let along = q.ray.dot(&normal);
             if along.abs() < 0.05 {
                 continue;
             }
-            let g = q.weight.sqrt() / reference - 1.0;
+            let g = relative(q);
             let s0 = (origin - q.origin).dot(&normal) / along;
             let crossing = q.origin + q.ray * s0 - origin;
             let v = nalgebra::Vector4::new(crossing.dot(&x), crossing.dot(&y), 1.0, g * along);
@@ -153,13 +216,13 @@ fn with_amplitude_walk(
             m += v * v.transpose() * w;
             rhs += v * (displacement * w);
         }
-        // Where the amplitude follows from the position alone (a wall without texture), the
-        // walk and the tilt cannot be told apart: the plane is then left as it was fitted.
+        // Where the amplitude follows from the position alone (a wall without texture, lit
+        // evenly), the walk and the tilt cannot be told apart: the plane is then left as it
+        // was fitted.
         let geometry = m.fixed_view::<3, 3>(0, 0).into_owned().try_inverse()?;
         let cross = m.fixed_view::<3, 1>(0, 3).into_owned();
         let own = m[(3, 3)] - (cross.transpose() * geometry * cross)[(0, 0)];
-        let textured = own > MIN_OWN_AMPLITUDE_SHARE * m[(3, 3)];
-        if !textured {
+        if own <= MIN_OWN_AMPLITUDE_SHARE * m[(3, 3)] {
             return Some((start_origin, start_normal));
         }
         let sol = m.try_inverse()? * rhs;
@@ -230,6 +293,52 @@ pub fn level_to_background(
         turned: turns.len(),
         median_turn_rad: if turns.is_empty() { 0.0 } else { median(turns) },
     }
+}
+
+/// Sets each frame's distance to its screen (`screens[k]`, along the ray to its centre,
+/// which the outline fixes) from the background's plane in that frame (`walls[k]`). The
+/// screen's centre lies at one distance from the wall in every frame; that distance is the
+/// median over the frames of what each frame's outline and wall say it is, and each frame's
+/// centre is then moved along its ray to that distance from its own wall. The outline alone
+/// gives the range through its size in the image, a few percent off on a dim or textured
+/// wall (the screen's edge crosses halfway between panel and wall a pixel early or late),
+/// where the wall's plane, fitted to thousands of pixels, puts it within millimetres.
+/// Returns the frames moved: none when fewer than [`MIN_FRAMES`] show a wall, and a frame
+/// whose move would change its range by more than [`MAX_RANGE_CHANGE`] is left as it was.
+pub(crate) fn range_to_background(
+    screens: &mut [Option<ScreenInCamera>],
+    walls: &[Option<BackgroundPlane>],
+) -> usize {
+    let mut heights: Vec<f64> = screens
+        .iter()
+        .zip(walls)
+        .filter_map(|(s, w)| {
+            let (s, w) = (s.as_ref()?, w.as_ref()?);
+            Some(w.offset - w.normal.dot(&s.centre))
+        })
+        .filter(|h| h.is_finite())
+        .collect();
+    if heights.len() < MIN_FRAMES {
+        return 0;
+    }
+    heights.sort_by(f64::total_cmp);
+    let height = heights[heights.len() / 2];
+    let mut moved = 0;
+    for (screen, wall) in screens.iter_mut().zip(walls) {
+        let (Some(s), Some(w)) = (screen.as_mut(), wall) else {
+            continue;
+        };
+        let along = w.normal.dot(&s.centre);
+        if along <= 0.0 {
+            continue;
+        }
+        let factor = (w.offset - height) / along;
+        if factor.is_finite() && (factor - 1.0).abs() <= MAX_RANGE_CHANGE {
+            s.centre *= factor;
+            moved += 1;
+        }
+    }
+    moved
 }
 
 #[cfg(test)]
@@ -354,7 +463,39 @@ mod tests {
         let plain = fit_plane(&points, Vector3::z()).expect("a plane");
         let plain_off = plain.normal.angle(&normal).to_degrees();
         let (_, fitted) =
-            with_amplitude_walk(&plain.kept, plain.origin, plain.normal).expect("a plane");
+            with_amplitude_walk(&points, plain.origin, plain.normal).expect("a plane");
+        let off = fitted.angle(&normal).to_degrees();
+        assert!(plain_off > 0.3, "without the walk term {plain_off} deg off");
+        assert!(
+            off < 0.1,
+            "{off} deg off (without the walk term {plain_off})"
+        );
+    }
+
+    #[test]
+    fn a_plain_wall_lit_from_the_sensor_keeps_its_tilt() {
+        use nirf_tof::seeded_rng::SeededRng;
+        // Paper seen 40 degrees off: 2% texture, the illumination falling off radially about
+        // the sensor's axis and with the distance, and a walk of 15 mm per unit of relative
+        // amplitude. Most of the amplitude follows the position, but not linearly, and that
+        // fixes the walk. Noise: 4 mm at the median amplitude, less where brighter.
+        let normal = Vector3::new(0.7f64.sin(), 0.0, 0.7f64.cos());
+        let mut rng = SeededRng::new(5, &[3]);
+        let origin = Vector3::new(0.0, 0.0, 0.8);
+        let points = wall_points(normal, 80, 60, |ray| {
+            let distance = origin.dot(&normal) / ray.dot(&normal);
+            let off_axis = 1.0 - ray.z * ray.z;
+            let a = 1000.0 * ray.dot(&normal) * (1.0 - 1.0 * off_axis) / (distance * distance)
+                * (1.0 + 0.02 * rng.normal());
+            (
+                a,
+                0.015 * (a / 1000.0 - 1.0) + 0.004 * rng.normal() * (1000.0 / a).sqrt(),
+            )
+        });
+        let plain = fit_plane(&points, Vector3::z()).expect("a plane");
+        let plain_off = plain.normal.angle(&normal).to_degrees();
+        let (_, fitted) =
+            with_amplitude_walk(&points, plain.origin, plain.normal).expect("a plane");
         let off = fitted.angle(&normal).to_degrees();
         assert!(plain_off > 0.3, "without the walk term {plain_off} deg off");
         assert!(
@@ -389,5 +530,92 @@ mod tests {
         assert_eq!(done, Levelling::default());
         let s = screens[0].as_ref().expect("screen");
         assert!((s.axes - tilt.matrix()).norm() < 1e-12);
+    }
+
+    #[test]
+    fn each_frame_takes_its_range_from_its_wall() {
+        use nirf_tof::seeded_rng::SeededRng;
+        // A wall 0.25 m behind the screen and turned 8 degrees from it; eight sensors see
+        // the screen's centre from 0.45 to 0.8 m along their own rays. Each outline puts the
+        // centre on the right ray but 8% nearer or farther, at random; one frame's wall fit
+        // is far off (it would move its screen by 40%) and one frame shows no wall.
+        let wall_normal = Rotation3::from_axis_angle(&Vector3::x_axis(), 0.14) * Vector3::z();
+        let wall_point = Vector3::new(0.0, 0.0, 0.25);
+        let mut rng = SeededRng::new(3, &[2]);
+        let mut truth = Vec::new();
+        let mut screens = Vec::new();
+        let mut walls = Vec::new();
+        for k in 0..8 {
+            // The camera at `position` in the screen's frame, looking with rotation `rot`.
+            let position = Vector3::new(0.3 * (k as f64 - 3.5) / 3.5, 0.05, -0.6);
+            let range = 0.45 + 0.05 * k as f64;
+            let position = position.normalize() * range;
+            let rot = Rotation3::face_towards(&(-position), &Vector3::y());
+            // Camera frame: p_cam = rot^T (p_screen - position).
+            let centre = rot.inverse() * (-position);
+            let n = rot.inverse() * wall_normal;
+            truth.push(centre);
+            screens.push(Some(ScreenInCamera {
+                centre: centre * (1.0 + 0.08 * rng.range(-1.0, 1.0)),
+                axes: rot.inverse().into_inner(),
+                size: [0.15, 0.07],
+            }));
+            let offset = n.dot(&(rot.inverse() * (wall_point - position)));
+            walls.push(Some(BackgroundPlane { normal: n, offset }));
+        }
+        let far_off = walls[5].expect("a wall");
+        walls[5] = Some(BackgroundPlane {
+            offset: far_off.offset * 1.6,
+            ..far_off
+        });
+        walls[6] = None;
+        let before: Vec<Vector3<f64>> = screens.iter().map(|s| s.expect("screen").centre).collect();
+        let moved = range_to_background(&mut screens, &walls);
+        assert_eq!(
+            moved, 6,
+            "frames 5 (a wall fit too far off) and 6 (none) stay"
+        );
+        // Every moved screen ends at one distance from its wall: the same error along the
+        // wall's normal in each, the median's, where the outlines alone were 8% off at random.
+        let along_error = |k: usize, c: Vector3<f64>| {
+            let n = walls[k].map_or(Vector3::z(), |w| w.normal);
+            n.dot(&(c - truth[k]))
+        };
+        let mut common = None;
+        let mut before_sq = 0.0;
+        for (k, s) in screens.iter().enumerate() {
+            let c = s.expect("screen").centre;
+            assert!(
+                c.normalize().angle(&truth[k].normalize()) < 1e-9,
+                "frame {k} left its ray"
+            );
+            if k == 5 || k == 6 {
+                assert_eq!(c, before[k], "frame {k}");
+                continue;
+            }
+            before_sq += along_error(k, before[k]).powi(2);
+            let e = along_error(k, c);
+            let first = *common.get_or_insert(e);
+            assert!(
+                (e - first).abs() < 1e-9,
+                "frame {k}: {e} m off along the normal, frame 0 {first}"
+            );
+        }
+        let before_rms = (before_sq / 6.0).sqrt();
+        let common = common.expect("moved frames");
+        assert!(before_rms > 0.02, "{before_rms}");
+        assert!(
+            common.abs() < 0.4 * before_rms,
+            "{common} m against {before_rms} before"
+        );
+        // With fewer than three frames showing a wall nothing moves.
+        let mut two: Vec<Option<ScreenInCamera>> = screens[..2].to_vec();
+        let mut shifted = two.clone();
+        for s in shifted.iter_mut().flatten() {
+            s.centre *= 1.05;
+        }
+        two.clone_from(&shifted);
+        assert_eq!(range_to_background(&mut two, &walls[..2]), 0);
+        assert_eq!(two, shifted);
     }
 }

@@ -24,7 +24,7 @@
 //! plane's distance to the corners'), so that poses and depths agree on where the surface
 //! is. In near weak perspective the outline leaves the tilt a few degrees off, so where the
 //! wall behind the screen shows a plane, each frame takes its tilt from that plane's normal
-//! instead ([`crate::background_tilt`]). The sensor's positions are then smoothed over time
+//! instead, and its range from the plane's distance ([`crate::background_tilt`]). The sensor's positions are then smoothed over time
 //! (a robust local quadratic over 15% of the scan's frames on either side: a hand-held
 //! sweep moves smoothly, the outline's errors do not), and each frame is turned to see the
 //! screen's centre where its own outline shows it. Frames in which no screen is found, or
@@ -40,7 +40,7 @@ use nalgebra::{Matrix3, Rotation3, UnitQuaternion, Vector3};
 use nirf_tof::{PhaseFrame, Pose, SensorSpec};
 use serde::{Deserialize, Serialize};
 
-use crate::background_tilt::{background_normal, level_to_background};
+use crate::background_tilt::{background_plane, level_to_background, range_to_background};
 use crate::error::{FieldError, Result};
 use crate::outline_align::filled_screen_region;
 use crate::pose_smooth::{half_window, smoothed_position};
@@ -86,6 +86,9 @@ pub struct InitReport {
     /// The median angle those frames' outlines were turned by to meet it, degrees.
     #[serde(default)]
     pub median_levelling_deg: f64,
+    /// Frames whose range to the screen was taken from the wall behind it.
+    #[serde(default)]
+    pub ranged: usize,
 }
 
 /// The screen in one frame, in the camera's frame.
@@ -570,13 +573,16 @@ pub fn initial_poses(
         s.size = [s.size[0] * scale, s.size[1] * scale];
     }
     let size = [size[0] * scale, size[1] * scale];
-    // The outlines' tilt is uncertain by degrees; the wall behind the screen fixes it.
-    let walls: Vec<Option<Vector3<f64>>> = own
+    // The outlines' tilt is uncertain by degrees, and their range by a few percent; the
+    // wall behind the screen fixes both.
+    let planes: Vec<_> = own
         .iter()
         .zip(frames)
-        .map(|(s, f)| background_normal(spec, f, s.as_ref()?))
+        .map(|(s, f)| background_plane(spec, f, s.as_ref()?))
         .collect();
+    let walls: Vec<Option<Vector3<f64>>> = planes.iter().map(|p| p.map(|p| p.normal)).collect();
     let levelling = level_to_background(&mut own, &walls, &outlined);
+    let ranged = range_to_background(&mut own, &planes);
     let raw: Vec<(f64, Vector3<f64>)> = own
         .iter()
         .enumerate()
@@ -604,6 +610,7 @@ pub fn initial_poses(
         partial,
         levelled: levelling.turned,
         median_levelling_deg: levelling.median_turn_rad.to_degrees(),
+        ranged,
     };
     Ok((poses, report))
 }
