@@ -24,10 +24,11 @@
 //! plane's distance to the corners'), so that poses and depths agree on where the surface
 //! is. In near weak perspective the outline leaves the tilt a few degrees off, so where the
 //! wall behind the screen shows a plane, each frame takes its tilt from that plane's normal
-//! instead, and its range from the plane's distance ([`crate::background_tilt`]). The sensor's positions are then smoothed over time
-//! (a robust local quadratic over 15% of the scan's frames on either side: a hand-held
-//! sweep moves smoothly, the outline's errors do not), and each frame is turned to see the
-//! screen's centre where its own outline shows it. Frames in which no screen is found, or
+//! instead, and its range from the plane's distance ([`crate::background_tilt`]). The
+//! sensor's positions and rotations are then smoothed over time (a robust local quadratic
+//! over 15% of the scan's frames on either side: a hand-held sweep moves smoothly, the
+//! outline's errors do not), and each frame is turned to see the screen's centre where its
+//! own outline shows it, its turn about that direction the smoothed one. Frames in which no screen is found, or
 //! whose dark region is not the screen's size (seen head on, the highlight covers the panel
 //! or cuts it short), are placed between their neighbours: on the smoothed sweep at their
 //! time, turned in proportion between the placed frames around them; refinement moves them
@@ -589,7 +590,7 @@ pub fn initial_poses(
         .filter_map(|(k, s)| s.map(|s| (k as f64, s.sensor_pose().position())))
         .collect();
     let window = half_window(PLACED_SMOOTH_SHARE, frames.len());
-    let screens = own;
+    let screens = with_smoothed_turns(&own, window);
     let own: Vec<Option<Pose>> = screens
         .iter()
         .enumerate()
@@ -613,6 +614,44 @@ pub fn initial_poses(
         ranged,
     };
     Ok((poses, report))
+}
+
+/// `screens` with each one's turn in its plane smoothed over time: the sensor's rotation in
+/// the screen's frame is smoothed over `window` frames on either side (a robust local
+/// quadratic of its rotation vector from the middle frame's), and each screen's axes are
+/// those the smoothed rotation sees; centres are kept. The outline's sides set each frame's
+/// turn about the screen's normal a degree or two off at random (measured: 1.6 degrees rms
+/// frame to frame on simulated phones on paper, 2 on wood), where a hand-held sensor turns
+/// smoothly; that turn moves a pixel at the screen's edge by a pixel about its centre.
+fn with_smoothed_turns(
+    screens: &[Option<ScreenInCamera>],
+    window: usize,
+) -> Vec<Option<ScreenInCamera>> {
+    let turns: Vec<(usize, UnitQuaternion<f64>)> = screens
+        .iter()
+        .enumerate()
+        .filter_map(|(k, s)| Some((k, s.as_ref()?.sensor_pose().isometry().rotation)))
+        .collect();
+    let Some(&(_, reference)) = turns.get(turns.len() / 2).filter(|_| window > 0) else {
+        return screens.to_vec();
+    };
+    let raw: Vec<(f64, Vector3<f64>)> = turns
+        .iter()
+        .map(|(k, q)| (*k as f64, (reference.inverse() * q).scaled_axis()))
+        .collect();
+    screens
+        .iter()
+        .enumerate()
+        .map(|(k, s)| {
+            let mut s = (*s)?;
+            if let Some(v) = smoothed_position(&raw, k as f64, window) {
+                // The sensor's rotation into the screen's frame is the axes' transpose.
+                let rotation = reference * UnitQuaternion::from_scaled_axis(v);
+                s.axes = rotation.to_rotation_matrix().matrix().transpose();
+            }
+            Some(s)
+        })
+        .collect()
 }
 
 /// The pose of frame `k`, in which no screen was found (seen head on, the highlight covers
@@ -852,6 +891,71 @@ mod tests {
         screens[10] = None;
         let end = between_placed(&own, &screens, &raw, 10, 3);
         assert_eq!(end, truth[9]);
+    }
+
+    #[test]
+    fn each_screens_turn_in_its_plane_is_smoothed_over_the_sweep() {
+        use nirf_tof::seeded_rng::SeededRng;
+        // 60 frames on an arc 0.6 m around the screen, the sensor rolling slowly as it
+        // goes; each outline turns its screen about the normal by up to 2 degrees at random.
+        // Frame 20 shows no screen.
+        let mut rng = SeededRng::new(9, &[4]);
+        let truth: Vec<ScreenInCamera> = (0..60)
+            .map(|k| {
+                let a = -0.9 + 0.03 * k as f64;
+                let eye = nalgebra::Point3::new(0.6 * a.sin(), 0.1 * a, -0.6 * a.cos());
+                let up = Rotation3::from_axis_angle(&Vector3::z_axis(), 0.1 * a) * -Vector3::y();
+                let iso = nalgebra::Isometry3::face_towards(&eye, &nalgebra::Point3::origin(), &up);
+                let pose = Pose::from_isometry(&iso);
+                ScreenInCamera {
+                    centre: pose.world_to_camera(&Vector3::zeros()),
+                    axes: iso.rotation.inverse().to_rotation_matrix().into_inner(),
+                    size: [0.15, 0.07],
+                }
+            })
+            .collect();
+        let mut screens: Vec<Option<ScreenInCamera>> = truth
+            .iter()
+            .map(|s| {
+                let normal = Vector3::from(s.axes.column(2));
+                let turn = Rotation3::from_axis_angle(
+                    &nalgebra::Unit::new_normalize(normal),
+                    rng.range(-2.0, 2.0).to_radians(),
+                );
+                Some(ScreenInCamera {
+                    axes: turn.matrix() * s.axes,
+                    ..*s
+                })
+            })
+            .collect();
+        screens[20] = None;
+        let turn_error = |found: &[Option<ScreenInCamera>]| {
+            let errors: Vec<f64> = found
+                .iter()
+                .zip(&truth)
+                .filter_map(|(f, t)| {
+                    let x = Vector3::from(f.as_ref()?.axes.column(0));
+                    Some(x.angle(&Vector3::from(t.axes.column(0))).to_degrees())
+                })
+                .collect();
+            (errors.iter().map(|e| e * e).sum::<f64>() / errors.len() as f64).sqrt()
+        };
+        let smoothed = with_smoothed_turns(&screens, 9);
+        let (before, after) = (turn_error(&screens), turn_error(&smoothed));
+        assert!(before > 0.9, "{before} deg rms before");
+        // A local quadratic over 19 frames takes out more than half of white noise.
+        assert!(
+            after < 0.5 * before,
+            "{after} deg rms against {before} before"
+        );
+        assert!(smoothed[20].is_none());
+        for (s, t) in smoothed.iter().zip(&screens) {
+            if let (Some(s), Some(t)) = (s, t) {
+                assert_eq!(s.centre, t.centre, "centres are kept");
+            }
+        }
+        // Nothing to smooth over: the screens come back as they were.
+        assert_eq!(with_smoothed_turns(&screens, 0), screens);
     }
 
     #[test]
