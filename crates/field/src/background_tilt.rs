@@ -30,7 +30,7 @@ use nalgebra::{Rotation3, Vector3};
 use nirf_tof::{PhaseFrame, Pose, SensorSpec};
 
 use crate::pose_init::ScreenInCamera;
-use crate::slab::{ScreenPoint, cap_weights, fit_plane, pixel_ray, plane_basis};
+use crate::slab::{ScreenPoint, cap_weights, fit_plane, pixel_ray, plane_basis, scaled_residual};
 
 /// Background pixels lie at least this far beyond the screen's plane along their ray, metres:
 /// the panel, its bezel and a stand at the screen's depth are left out (a TV hangs some 8 cm
@@ -170,15 +170,13 @@ fn with_amplitude_walk(
         return None;
     }
     let relative = |q: &ScreenPoint| q.weight.sqrt() / reference - 1.0;
-    // Distance read beyond the plane along the ray, less the walk, scaled by the expected
-    // noise (the amplitude's inverse); infinite for rays along the plane.
+    // The scaled residual of the plane once the walk is taken off the distance read.
     let residual = |q: &ScreenPoint, origin: &Vector3<f64>, normal: &Vector3<f64>, walk: f64| {
-        let along = q.ray.dot(normal);
-        if along.abs() < 0.05 {
-            return f64::INFINITY;
-        }
-        let s0 = (origin - q.origin).dot(normal) / along;
-        (q.distance - walk * relative(q) - s0) * q.weight.sqrt()
+        let corrected = ScreenPoint {
+            distance: q.distance - walk * relative(q),
+            ..*q
+        };
+        scaled_residual(&corrected, origin, normal)
     };
     let (start_origin, start_normal) = (origin, normal);
     let (mut origin, mut normal, mut walk) = (origin, normal.normalize(), 0.0);

@@ -28,11 +28,11 @@
 //! sensor's positions and rotations are then smoothed over time (a robust local quadratic
 //! over 15% of the scan's frames on either side: a hand-held sweep moves smoothly, the
 //! outline's errors do not), and each frame is turned to see the screen's centre where its
-//! own outline shows it, its turn about that direction the smoothed one. Frames in which no screen is found, or
-//! whose dark region is not the screen's size (seen head on, the highlight covers the panel
-//! or cuts it short), are placed between their neighbours: on the smoothed sweep at their
-//! time, turned in proportion between the placed frames around them; refinement moves them
-//! from there.
+//! own outline shows it, its turn about that direction the smoothed one. Frames in which no
+//! screen is found, or whose dark region is not the screen's size (seen head on, the
+//! highlight covers the panel or cuts it short), are placed between their neighbours: on the
+//! smoothed sweep at their time, turned in proportion between the placed frames around
+//! them; refinement moves them from there.
 //!
 //! A screen off the image centre (clutter, a sensor aimed askew) is found from an operator's
 //! prompt in one frame: the search starts there and follows the outline from frame to frame.
@@ -644,6 +644,7 @@ fn with_smoothed_turns(
         .enumerate()
         .map(|(k, s)| {
             let mut s = (*s)?;
+            // The sweep's smoother, here over rotation vectors.
             if let Some(v) = smoothed_position(&raw, k as f64, window) {
                 // The sensor's rotation into the screen's frame is the axes' transpose.
                 let rotation = reference * UnitQuaternion::from_scaled_axis(v);

@@ -451,7 +451,11 @@ pub(crate) fn fit_plane(points: &[ScreenPoint], normal: Vector3<f64>) -> Option<
 
 /// Distance of a measurement from the plane along its ray, scaled by the square root of its
 /// weight.
-fn scaled_residual(q: &ScreenPoint, origin: &Vector3<f64>, normal: &Vector3<f64>) -> f64 {
+pub(crate) fn scaled_residual(
+    q: &ScreenPoint,
+    origin: &Vector3<f64>,
+    normal: &Vector3<f64>,
+) -> f64 {
     let along = normal.dot(&q.ray);
     if along.abs() < 0.05 {
         return f64::INFINITY;
