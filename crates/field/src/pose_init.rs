@@ -24,7 +24,10 @@
 //! plane's distance to the corners'), so that poses and depths agree on where the surface
 //! is. In near weak perspective the outline leaves the tilt a few degrees off, so where the
 //! wall behind the screen shows a plane, each frame takes its tilt from that plane's normal
-//! instead, and its range from the plane's distance ([`crate::background_tilt`]). The
+//! instead, and its range from the plane's distance ([`crate::background_tilt`]). Its turn
+//! in the plane is then read from the outline's four sides one by one, the middle two of
+//! their readings deciding: the highlight can move one side (on Fold4's near-square panel,
+//! for a run of frames), and the homography answers to all four corners. The
 //! sensor's positions and rotations are then smoothed over time (a robust local quadratic
 //! over 15% of the scan's frames on either side: a hand-held sweep moves smoothly, the
 //! outline's errors do not), and each frame is turned to see the screen's centre where its
@@ -584,6 +587,13 @@ pub fn initial_poses(
     let walls: Vec<Option<Vector3<f64>>> = planes.iter().map(|p| p.map(|p| p.normal)).collect();
     let levelling = level_to_background(&mut own, &walls, &outlined);
     let ranged = range_to_background(&mut own, &planes);
+    // The homography's turn in the plane answers to all four corners, and on a near-square
+    // panel the highlight moves one side for a run of frames: the median side decides.
+    for (s, f) in own.iter_mut().zip(&found) {
+        if let (Some(s), Some((_, Some(quad)))) = (s.as_mut(), f) {
+            turn_to_sides(spec, s, quad);
+        }
+    }
     let raw: Vec<(f64, Vector3<f64>)> = own
         .iter()
         .enumerate()
@@ -614,6 +624,44 @@ pub fn initial_poses(
         ranged,
     };
     Ok((poses, report))
+}
+
+/// Turns `screen` about its normal onto the outline's sides (`quad`, its corners in the
+/// image): each side, met with the screen's plane, says how far the screen is turned in
+/// its plane, and the mean of the middle two of the four is taken, so that one side the
+/// highlight has moved does not turn the screen. The homography of the four corners
+/// answers to all of them: on a near-square panel (Fold4) whose highlight took one side for
+/// 14 frames, it left those frames' turn 5 to 6 degrees off. The screen is left as it is
+/// when a corner's ray misses its plane.
+fn turn_to_sides(spec: &SensorSpec, screen: &mut ScreenInCamera, quad: &Quad) {
+    let n = screen.axes.column(2).into_owned();
+    let (x, y) = (
+        screen.axes.column(0).into_owned(),
+        screen.axes.column(1).into_owned(),
+    );
+    let offset = n.dot(&screen.centre);
+    let on_plane = |c: &[f64; 2]| {
+        let r = spec.intrinsics.ray_camera(c[0], c[1]);
+        let r = Vector3::new(r[0], r[1], r[2]);
+        let along = r.dot(&n);
+        (along > 1e-6).then(|| r * (offset / along))
+    };
+    let Some(p) = quad.iter().map(on_plane).collect::<Option<Vec<_>>>() else {
+        return;
+    };
+    // The sides run from corner to corner in the order -x-y, +x-y, +x+y, -x+y.
+    let expected = [x, y, -x, -y];
+    let mut turns: Vec<f64> = (0..4)
+        .map(|i| {
+            let d = p[(i + 1) % 4] - p[i];
+            let d = d - n * d.dot(&n);
+            expected[i].cross(&d).dot(&n).atan2(expected[i].dot(&d))
+        })
+        .collect();
+    turns.sort_by(f64::total_cmp);
+    let turn = 0.5 * (turns[1] + turns[2]);
+    let axis = nalgebra::Unit::new_normalize(n);
+    screen.axes = Rotation3::from_axis_angle(&axis, turn).matrix() * screen.axes;
 }
 
 /// `screens` with each one's turn in its plane smoothed over time: the sensor's rotation in
@@ -892,6 +940,71 @@ mod tests {
         screens[10] = None;
         let end = between_placed(&own, &screens, &raw, 10, 3);
         assert_eq!(end, truth[9]);
+    }
+
+    #[test]
+    fn a_screen_is_turned_onto_the_median_of_its_outlines_sides() {
+        // A Fold4-sized screen seen 50 degrees off its normal; the highlight has moved the
+        // outline's +x side (corners 1 and 2).
+        let spec = SensorSpec::nimbus_3d();
+        let eye = nalgebra::Point3::new(0.6 * 0.87f64.sin(), 0.04, -0.6 * 0.87f64.cos());
+        let iso =
+            nalgebra::Isometry3::face_towards(&eye, &nalgebra::Point3::origin(), &-Vector3::y());
+        let pose = Pose::from_isometry(&iso);
+        let size = [0.18, 0.15];
+        let corner = |x: f64, y: f64| {
+            let c = pose.world_to_camera(&Vector3::new(x * size[0] / 2.0, y * size[1] / 2.0, 0.0));
+            let (u, v) = spec.intrinsics.project([c.x, c.y, c.z]).expect("in front");
+            [u, v]
+        };
+        let mut quad = [
+            corner(-1.0, -1.0),
+            corner(1.0, -1.0),
+            corner(1.0, 1.0),
+            corner(-1.0, 1.0),
+        ];
+        // The +x side's line turned 8 degrees about its middle; its corners slide along the
+        // sides either side of it, as where lines fitted to each side meet.
+        let line = |a: [f64; 2], b: [f64; 2]| {
+            let l = (b[0] - a[0]).hypot(b[1] - a[1]);
+            (a, [(b[0] - a[0]) / l, (b[1] - a[1]) / l])
+        };
+        let (bottom, top) = (line(quad[0], quad[1]), line(quad[3], quad[2]));
+        let (middle, along) = line(
+            [
+                0.5 * (quad[1][0] + quad[2][0]),
+                0.5 * (quad[1][1] + quad[2][1]),
+            ],
+            quad[2],
+        );
+        let (c, s) = (8f64.to_radians().cos(), 8f64.to_radians().sin());
+        let turned = (
+            middle,
+            [c * along[0] - s * along[1], s * along[0] + c * along[1]],
+        );
+        quad[1] = intersect(bottom, turned).expect("the sides meet");
+        quad[2] = intersect(top, turned).expect("the sides meet");
+        let truth = iso.rotation.inverse().to_rotation_matrix().into_inner();
+        let turn_off = |s: &ScreenInCamera| {
+            let x = Vector3::from(s.axes.column(0));
+            x.angle(&Vector3::from(truth.column(0))).to_degrees()
+        };
+        let mut screen = screen_from_corners(&spec, &quad, size).expect("a screen");
+        // The tilt as the wall gives it: the true normal, the homography's turn kept.
+        let level = Rotation3::rotation_between(
+            &Vector3::from(screen.axes.column(2)),
+            &Vector3::from(truth.column(2)),
+        )
+        .expect("a turn");
+        screen.axes = level.matrix() * screen.axes;
+        let before = turn_off(&screen);
+        turn_to_sides(&spec, &mut screen, &quad);
+        let after = turn_off(&screen);
+        assert!(before > 1.0, "the homography's turn is {before} deg off");
+        assert!(after < 0.3, "{after} deg off, {before} before");
+        let normal_off =
+            Vector3::from(screen.axes.column(2)).angle(&Vector3::from(truth.column(2)));
+        assert!(normal_off < 1e-9, "the normal is kept: {normal_off} rad");
     }
 
     #[test]
