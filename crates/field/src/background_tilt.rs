@@ -446,6 +446,20 @@ mod tests {
         points
     }
 
+    /// The plain plane through `points` is over 0.3 degrees off the wall's true `normal`, and
+    /// the plane fitted with the walk term under 0.1.
+    fn assert_walk_fixes_the_tilt(points: &[ScreenPoint], normal: Vector3<f64>) {
+        let plain = fit_plane(points, Vector3::z()).expect("a plane");
+        let plain_off = plain.normal.angle(&normal).to_degrees();
+        let (_, fitted) = with_amplitude_walk(points, plain.origin, plain.normal).expect("a plane");
+        let off = fitted.angle(&normal).to_degrees();
+        assert!(plain_off > 0.3, "without the walk term {plain_off} deg off");
+        assert!(
+            off < 0.1,
+            "{off} deg off (without the walk term {plain_off})"
+        );
+    }
+
     #[test]
     fn a_wall_read_off_where_it_is_bright_keeps_its_tilt() {
         use nirf_tof::seeded_rng::SeededRng;
@@ -458,16 +472,7 @@ mod tests {
             let a = 1000.0 * (1.0 - 0.8 * ray.x) * rng.range(0.6, 1.4);
             (a, 0.02 * (a / 1000.0 - 1.0) + 0.005 * rng.normal())
         });
-        let plain = fit_plane(&points, Vector3::z()).expect("a plane");
-        let plain_off = plain.normal.angle(&normal).to_degrees();
-        let (_, fitted) =
-            with_amplitude_walk(&points, plain.origin, plain.normal).expect("a plane");
-        let off = fitted.angle(&normal).to_degrees();
-        assert!(plain_off > 0.3, "without the walk term {plain_off} deg off");
-        assert!(
-            off < 0.1,
-            "{off} deg off (without the walk term {plain_off})"
-        );
+        assert_walk_fixes_the_tilt(&points, normal);
     }
 
     #[test]
@@ -490,16 +495,7 @@ mod tests {
                 0.015 * (a / 1000.0 - 1.0) + 0.004 * rng.normal() * (1000.0 / a).sqrt(),
             )
         });
-        let plain = fit_plane(&points, Vector3::z()).expect("a plane");
-        let plain_off = plain.normal.angle(&normal).to_degrees();
-        let (_, fitted) =
-            with_amplitude_walk(&points, plain.origin, plain.normal).expect("a plane");
-        let off = fitted.angle(&normal).to_degrees();
-        assert!(plain_off > 0.3, "without the walk term {plain_off} deg off");
-        assert!(
-            off < 0.1,
-            "{off} deg off (without the walk term {plain_off})"
-        );
+        assert_walk_fixes_the_tilt(&points, normal);
     }
 
     #[test]
