@@ -237,8 +237,7 @@ fn a_bundle_without_poses_gets_them_from_the_screen() {
             offs.push((a.0 - b.0).hypot(a.1 - b.1));
         }
     }
-    offs.sort_by(f64::total_cmp);
-    let (median, worst) = (offs[offs.len() / 2], offs[offs.len() - 1]);
+    let (median, worst) = median_and_worst(offs);
     eprintln!("{report:?}; corners off by {median:.2} px (median), {worst:.2} px at most");
     // Posed from the plane alone they were up to 8 px off.
     assert!(
@@ -251,14 +250,13 @@ fn a_bundle_without_poses_gets_them_from_the_screen() {
     // direction in the screen's frame is a median over only 12 outlines here; over a
     // 120-frame sweep the error is about a degree.)
     assert!(report.levelled >= 10, "{report:?}");
-    let mut tilts: Vec<f64> = data
+    let tilts: Vec<f64> = data
         .poses
         .iter()
         .zip(&exact)
         .map(|(p, t)| p.position().angle(&t.position()).to_degrees())
         .collect();
-    tilts.sort_by(f64::total_cmp);
-    let (median, worst) = (tilts[tilts.len() / 2], tilts[tilts.len() - 1]);
+    let (median, worst) = median_and_worst(tilts);
     eprintln!("seen from {median:.2} deg off the exact direction (median), {worst:.2} at most");
     assert!(
         median < 4.5 && worst < 6.5,
@@ -289,4 +287,10 @@ fn a_bundle_without_poses_or_a_screen_in_view_is_refused_by_name() {
         text.contains("no poses in the bundle") && text.contains("2 frames"),
         "{text}"
     );
+}
+
+/// The median and the largest of `values` (not empty).
+fn median_and_worst(mut values: Vec<f64>) -> (f64, f64) {
+    values.sort_by(f64::total_cmp);
+    (values[values.len() / 2], values[values.len() - 1])
 }
