@@ -7,8 +7,11 @@
 //! error and the rotation that cancels its image shift are indistinguishable there.
 //!
 //! Frames whose region is not found (no outline, or the region reaches the image's edge),
-//! or is not the whole screen (its area disagrees with the projected rectangle's), keep
-//! their pose.
+//! or is not the whole screen (its area disagrees with the projected rectangle's, as when
+//! the sensor faces the panel and a bright streak of its pattern cuts it), are centred by
+//! the outline's sides instead: each side, where the dark pixels near the projected screen
+//! end, says how far the screen lies along its normal, and a side that a streak has cut
+//! (more inward than its opposite) is left out. Frames where that fails keep their pose.
 
 use std::collections::VecDeque;
 
@@ -17,6 +20,7 @@ use nirf_tof::frame::neighbours4;
 use nirf_tof::{PhaseFrame, Pose, SensorSpec};
 use serde::{Deserialize, Serialize};
 
+use crate::pose_init::{Quad, outline_points};
 use crate::screen_prompt::{MaskSeed, ScreenHint};
 use crate::slab::{ScreenSlab, SlabConfig, screen_mask};
 
@@ -31,6 +35,11 @@ pub struct AlignReport {
     /// disagrees with the projected rectangle's, as when a bright streak cuts it).
     #[serde(default)]
     pub cut: usize,
+    /// Frames centred by their outline's sides instead of their region's centroid: of those
+    /// skipped or cut, the ones whose sides could be read, and the aligned ones one of whose
+    /// sides a highlight has cut (see [`align_to_outline`]).
+    #[serde(default)]
+    pub by_sides: usize,
     /// Median image shift corrected (before the correction), pixels.
     pub median_shift_px: f64,
 }
@@ -79,6 +88,43 @@ pub fn filled_screen_region(frame: &PhaseFrame, seed: MaskSeed, config: &SlabCon
     outside.iter().map(|o| !o).collect()
 }
 
+/// The image points of the rectangle `rect` (`[x0, y0, x1, y1]` on the slab's plane, local
+/// metres) seen from `pose`, in the order `x0 y0, x1 y0, x1 y1, x0 y1`; `None` when a corner
+/// is behind the sensor.
+fn projected_corners(
+    spec: &SensorSpec,
+    pose: &Pose,
+    slab: &ScreenSlab,
+    rect: [f64; 4],
+) -> Option<Quad> {
+    let mut quad = [[0.0; 2]; 4];
+    for (corner, (x, y)) in quad.iter_mut().zip([
+        (rect[0], rect[1]),
+        (rect[2], rect[1]),
+        (rect[2], rect[3]),
+        (rect[0], rect[3]),
+    ]) {
+        let cam = pose.world_to_camera(&slab.to_world(&Vector3::new(x, y, 0.0)));
+        let (u, v) = spec.intrinsics.project([cam.x, cam.y, cam.z])?;
+        *corner = [u, v];
+    }
+    Some(quad)
+}
+
+/// The image point of the centre of the rectangle `rect` seen from `pose`.
+fn projected_centre(
+    spec: &SensorSpec,
+    pose: &Pose,
+    slab: &ScreenSlab,
+    rect: [f64; 4],
+) -> Option<[f64; 2]> {
+    let centre = Vector3::new(0.5 * (rect[0] + rect[2]), 0.5 * (rect[1] + rect[3]), 0.0);
+    let cam = pose.world_to_camera(&slab.to_world(&centre));
+    spec.intrinsics
+        .project([cam.x, cam.y, cam.z])
+        .map(|(u, v)| [u, v])
+}
+
 /// Centroid and area (pixels) of the image area the rectangle `rect` (`[x0, y0, x1, y1]` on
 /// the slab's plane, local metres) covers from `pose`, clipped to the image; `None` when a
 /// corner is behind the sensor or nothing is left.
@@ -88,17 +134,7 @@ fn projected_centroid(
     slab: &ScreenSlab,
     rect: [f64; 4],
 ) -> Option<([f64; 2], f64)> {
-    let mut polygon = Vec::with_capacity(4);
-    for (x, y) in [
-        (rect[0], rect[1]),
-        (rect[2], rect[1]),
-        (rect[2], rect[3]),
-        (rect[0], rect[3]),
-    ] {
-        let cam = pose.world_to_camera(&slab.to_world(&Vector3::new(x, y, 0.0)));
-        let (u, v) = spec.intrinsics.project([cam.x, cam.y, cam.z])?;
-        polygon.push([u, v]);
-    }
+    let mut polygon = projected_corners(spec, pose, slab, rect)?.to_vec();
     // Pixels cover [-0.5, width - 0.5] x [-0.5, height - 0.5].
     let (w, h) = (f64::from(spec.width) - 0.5, f64::from(spec.height) - 0.5);
     for (axis, bound, keep_below) in [
@@ -161,6 +197,8 @@ const REGION_AREA_TOLERANCE: f64 = 0.06;
 /// screen off, and turning the pose onto it put Fold4's poses 2 to 3.5 degrees off, against
 /// tracking's 0.2 to 0.8, so that the field could not place the streaks in view direction:
 /// it rendered them at a seventh of their brightness, even in the frames it trained on.
+/// Such frames, and those whose region is not found, are then centred by their outline's
+/// sides where those can be read ([`AlignReport::by_sides`]).
 pub fn align_to_outline(
     spec: &SensorSpec,
     frames: &[PhaseFrame],
@@ -198,6 +236,7 @@ pub fn align_to_outline(
     let usual = ratios.get(ratios.len() / 2).copied().unwrap_or(1.0);
     let mut shifts = Vec::new();
     let mut out = Vec::with_capacity(poses.len());
+    let mut turned = vec![false; poses.len()];
     for (pose, found) in poses.iter().zip(&seen) {
         let Some((centroid, ratio)) = *found else {
             report.skipped += 1;
@@ -209,31 +248,306 @@ pub fn align_to_outline(
             out.push(*pose);
             continue;
         }
-        let mut current = *pose;
-        let mut first = None;
-        for _ in 0..2 {
-            let Some((projected, _)) = projected_centroid(spec, &current, slab, rect) else {
-                break;
-            };
-            let (du, dv) = (centroid[0] - projected[0], centroid[1] - projected[1]);
-            first.get_or_insert(du.hypot(dv));
-            // Turning the camera by theta about its y axis moves image points by
-            // -fx * theta; about its x axis by +fy * phi.
-            let theta = -du / spec.intrinsics.fx;
-            let phi = dv / spec.intrinsics.fy;
-            let turn = UnitQuaternion::from_axis_angle(&Vector3::x_axis(), phi)
-                * UnitQuaternion::from_axis_angle(&Vector3::y_axis(), theta);
-            let mut iso = current.isometry();
-            iso.rotation *= turn;
-            current = Pose::from_isometry(&iso);
-        }
-        shifts.push(first.unwrap_or(0.0));
+        let miss = |current: &Pose| {
+            let (projected, _) = projected_centroid(spec, current, slab, rect)?;
+            Some([centroid[0] - projected[0], centroid[1] - projected[1]])
+        };
+        let (current, first) = turn_onto(spec, pose, miss).unwrap_or((*pose, 0.0));
+        shifts.push(first);
         report.aligned += 1;
+        turned[out.len()] = true;
         out.push(current);
     }
     shifts.sort_by(f64::total_cmp);
     report.median_shift_px = shifts.get(shifts.len() / 2).copied().unwrap_or(0.0);
+    report.by_sides = centre_by_sides(spec, frames, poses, &mut out, &turned, slab, rect);
     (out, report)
+}
+
+/// Pixels around the projected screen within which a frame's dark pixels are taken as the
+/// panel's, and its outline's points as its sides' (see [`side_offsets`]).
+const SIDE_REACH_PX: f64 = 5.0;
+
+/// Points a side needs to be read.
+const MIN_SIDE_POINTS: usize = 10;
+
+/// How far `p` lies outward of each side of the convex quadrilateral `quad`, pixels
+/// (negative inside), in the order of its sides (from corner `k` to corner `k + 1`).
+fn outward_of_sides(quad: &Quad, p: [f64; 2]) -> [f64; 4] {
+    let doubled_area: f64 = (0..4)
+        .map(|k| {
+            let (a, b) = (quad[k], quad[(k + 1) % 4]);
+            a[0] * b[1] - b[0] * a[1]
+        })
+        .sum();
+    let sign = if doubled_area >= 0.0 { 1.0 } else { -1.0 };
+    std::array::from_fn(|k| {
+        let (a, b) = (quad[k], quad[(k + 1) % 4]);
+        let (dx, dy) = (b[0] - a[0], b[1] - a[1]);
+        let len = dx.hypot(dy).max(1e-9);
+        -sign * (dx * (p[1] - a[1]) - dy * (p[0] - a[0])) / len
+    })
+}
+
+/// The side of a quadrilateral a point is nearest, from [`outward_of_sides`]: the one it
+/// lies most outward of.
+fn nearest_side(outward: &[f64; 4]) -> usize {
+    (0..4)
+        .max_by(|&i, &j| outward[i].total_cmp(&outward[j]))
+        .unwrap_or(0)
+}
+
+/// The screen's pixels in `frame` as its sides show them around `guess` (the screen's
+/// corners projected from the frame's pose): every pixel within [`SIDE_REACH_PX`] of
+/// `guess` darker than the geometric mean of the panel's level (the lower quartile of the
+/// pixels 2 pixels or more inside `guess`: seen head on, a bright streak of the panel's
+/// pattern can cover its middle) and the wall's beside the side of `guess` it is nearest
+/// (the median over the ring from 2 to 5 pixels beyond that reach, nearest that side: a
+/// wall lit obliquely is several times brighter on one side of the screen than on the
+/// other). Unlike the dark region around one seed, this keeps both parts of a panel that a
+/// bright streak cuts in two. With the panel's level, and which sides have a wall at least
+/// twice as bright as the panel beside them (the others cannot be read).
+fn dark_near(frame: &PhaseFrame, guess: &Quad) -> Option<(Vec<bool>, f64, [bool; 4])> {
+    let w = frame.width as usize;
+    let outward: Vec<[f64; 4]> = (0..frame.len())
+        .map(|i| outward_of_sides(guess, [(i % w) as f64, (i / w) as f64]))
+        .collect();
+    let beyond = |o: &[f64; 4]| o.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+    let quantile = |mut v: Vec<f32>, q: f64| -> Option<f32> {
+        v.sort_by(f32::total_cmp);
+        v.get((v.len() as f64 * q) as usize).copied()
+    };
+    let panel = quantile(
+        (0..frame.len())
+            .filter(|&i| frame.valid[i] && beyond(&outward[i]) <= -2.0)
+            .map(|i| frame.amplitude[i])
+            .collect(),
+        0.25,
+    )?
+    .max(1.0);
+    let walls: [Option<f32>; 4] = std::array::from_fn(|k| {
+        quantile(
+            (0..frame.len())
+                .filter(|&i| {
+                    let d = beyond(&outward[i]);
+                    frame.valid[i]
+                        && d > SIDE_REACH_PX + 2.0
+                        && d <= SIDE_REACH_PX + 5.0
+                        && nearest_side(&outward[i]) == k
+                })
+                .map(|i| frame.amplitude[i])
+                .collect(),
+            0.5,
+        )
+    });
+    let readable = walls.map(|wall| wall.is_some_and(|wall| wall >= 2.0 * panel));
+    if !readable.iter().any(|r| *r) {
+        return None;
+    }
+    let thresholds = walls.map(|wall| wall.map_or(0.0, |wall| (panel * wall).sqrt()));
+    let dark = (0..frame.len())
+        .map(|i| {
+            let side = nearest_side(&outward[i]);
+            frame.valid[i]
+                && readable[side]
+                && frame.amplitude[i] < thresholds[side]
+                && beyond(&outward[i]) <= SIDE_REACH_PX
+        })
+        .collect();
+    Some((dark, f64::from(panel), readable))
+}
+
+/// How far each side of the outline lies outward of the side of `guess` (the screen's
+/// corners projected from a pose, in the order `x0 y0, x1 y0, x1 y1, x0 y1`), pixels: the
+/// median over the outline's points within [`SIDE_REACH_PX`] of that side and nearest it,
+/// those within 3 pixels of a corner left out; `None` for a side with fewer than
+/// [`MIN_SIDE_POINTS`] points. With each side's outward unit normal.
+fn side_offsets(frame: &PhaseFrame, guess: &Quad) -> Option<[(Option<f64>, [f64; 2]); 4]> {
+    let (dark, panel, readable) = dark_near(frame, guess)?;
+    let (w, h) = (frame.width as usize, frame.height as usize);
+    let points = outline_points(&dark, &frame.amplitude, w, h, panel);
+    let normals: [[f64; 2]; 4] = std::array::from_fn(|k| {
+        // The gradient of the outward distance: one pixel along the normal moves it by one.
+        let o = outward_of_sides(guess, [0.0, 0.0])[k];
+        [
+            outward_of_sides(guess, [1.0, 0.0])[k] - o,
+            outward_of_sides(guess, [0.0, 1.0])[k] - o,
+        ]
+    });
+    let along = |k: usize, p: [f64; 2]| outward_of_sides(guess, p)[k];
+    let within_side = |k: usize, p: [f64; 2]| {
+        let (a, b) = (guess[k], guess[(k + 1) % 4]);
+        let (dx, dy) = (b[0] - a[0], b[1] - a[1]);
+        let t = ((p[0] - a[0]) * dx + (p[1] - a[1]) * dy) / (dx * dx + dy * dy).max(1e-9);
+        (0.0..=1.0).contains(&t)
+    };
+    let mut offsets = [(None, [0.0; 2]); 4];
+    for (k, slot) in offsets.iter_mut().enumerate() {
+        let mut d: Vec<f64> = points
+            .iter()
+            .filter(|p| {
+                let own = along(k, **p).abs();
+                let near_corner = guess.iter().any(|c| (p[0] - c[0]).hypot(p[1] - c[1]) < 3.0);
+                own <= SIDE_REACH_PX
+                    && within_side(k, **p)
+                    && !near_corner
+                    && (0..4).all(|o| o == k || along(o, **p).abs() > own)
+            })
+            .map(|p| along(k, *p))
+            .collect();
+        d.sort_by(f64::total_cmp);
+        let offset = (readable[k] && d.len() >= MIN_SIDE_POINTS).then(|| d[d.len() / 2]);
+        *slot = (offset, normals[k]);
+    }
+    Some(offsets)
+}
+
+/// Turns `pose` by the pan and tilt that cancel `miss(pose)` (the image shift, pixels, from
+/// where the pose projects the screen to where the frame shows it), two rounds; returns the
+/// turned pose and the first round's shift. `None` when `miss` finds nothing.
+fn turn_onto(
+    spec: &SensorSpec,
+    pose: &Pose,
+    miss: impl Fn(&Pose) -> Option<[f64; 2]>,
+) -> Option<(Pose, f64)> {
+    let mut current = *pose;
+    let mut first = None;
+    for _ in 0..2 {
+        let Some([du, dv]) = miss(&current) else {
+            break;
+        };
+        first.get_or_insert(du.hypot(dv));
+        // Turning the camera by theta about its y axis moves image points by
+        // -fx * theta; about its x axis by +fy * phi.
+        let theta = -du / spec.intrinsics.fx;
+        let phi = dv / spec.intrinsics.fy;
+        let turn = UnitQuaternion::from_axis_angle(&Vector3::x_axis(), phi)
+            * UnitQuaternion::from_axis_angle(&Vector3::y_axis(), theta);
+        let mut iso = current.isometry();
+        iso.rotation *= turn;
+        current = Pose::from_isometry(&iso);
+    }
+    first.map(|f| (current, f))
+}
+
+/// Centres by their outline's sides ([`side_offsets`], read around the screen projected
+/// from the frame's pose) the frames the region's centroid could not align (those not
+/// `turned`), and the aligned frames one of whose sides is cut: a highlight along one side
+/// leaves the region's area within its tolerance but moves its centroid by a pixel or two
+/// (Fold4's near-square panel, for runs of frames), while a region whose four sides agree
+/// keeps its centroid, the less noisy of the two. Each side read says how far the screen lies along that side's normal
+/// from where the pose puts it, less what the aligned frames' sides say at their aligned
+/// poses (the median per side): a rectangle a little larger or smaller than the outline,
+/// and the difference between a region's centroid and its sides, are then the same for both
+/// kinds of frame. The shift is the one those sides give ([`shift_from_sides`], which drops
+/// a side that a bright streak has cut). Returns how many frames were centred so; the
+/// others keep their pose.
+///
+/// A frame left as tracked keeps its tracking error and lacks the part that the aligned
+/// frames' turns share: the screen's plane lies where its depths put it, which the panel's
+/// dim return moves by millimetres along the rays, and each pose is turned to see the screen
+/// there. On a tracked AXON20 scan the 14 frames seen head on, whose highlight cuts the dark
+/// region, were left 1 to 2.5 pixels from their aligned neighbours in where they put the
+/// screen's centre, and the held-out frame among them scored a relative error of 0.52 on the
+/// pixels along the outline, against 0.05 in the other held-out frames. Their neighbours'
+/// orientations do not place them either: the hand's shake turns the sensor by a pixel or
+/// more from one frame to the next.
+fn centre_by_sides(
+    spec: &SensorSpec,
+    frames: &[PhaseFrame],
+    poses: &[Pose],
+    out: &mut [Pose],
+    turned: &[bool],
+    slab: &ScreenSlab,
+    rect: [f64; 4],
+) -> usize {
+    let read = |k: usize, pose: &Pose| {
+        let guess = projected_corners(spec, pose, slab, rect)?;
+        side_offsets(&frames[k], &guess)
+    };
+    let mut usual: [Vec<f64>; 4] = Default::default();
+    for k in (0..out.len()).filter(|&k| turned[k]) {
+        if let Some(sides) = read(k, &out[k]) {
+            for (list, (offset, _)) in usual.iter_mut().zip(sides) {
+                list.extend(offset);
+            }
+        }
+    }
+    let usual: Vec<Option<f64>> = usual
+        .into_iter()
+        .map(|mut v| {
+            v.sort_by(f64::total_cmp);
+            (v.len() >= 3).then(|| v[v.len() / 2])
+        })
+        .collect();
+    let mut centred = 0;
+    for k in (0..out.len()).filter(|&k| !turned[k]) {
+        let Some(sides) = read(k, &poses[k]) else {
+            continue;
+        };
+        let mut corrected = sides;
+        for (side, usual) in corrected.iter_mut().zip(&usual) {
+            side.0 = side.0.zip(*usual).map(|(offset, usual)| offset - usual);
+        }
+        let Some((shift, _)) = shift_from_sides(corrected) else {
+            continue;
+        };
+        let Some(start) = projected_centre(spec, &poses[k], slab, rect) else {
+            continue;
+        };
+        let target = [start[0] + shift[0], start[1] + shift[1]];
+        let miss = |pose: &Pose| {
+            let p = projected_centre(spec, pose, slab, rect)?;
+            Some([target[0] - p[0], target[1] - p[1]])
+        };
+        if let Some((pose, _)) = turn_onto(spec, &poses[k], miss) {
+            out[k] = pose;
+            centred += 1;
+        }
+    }
+    centred
+}
+
+/// How much more inward than its opposite a side may lie before it is taken to be cut
+/// (pixels; see [`shift_from_sides`]).
+const CUT_SIDE_PX: f64 = 1.0;
+
+/// The image shift that best moves each side by its offset along its outward normal
+/// (`sides`: offset, or `None` for a side not read, and normal; in the order `x0 y0, x1 y0,
+/// x1 y1, x0 y1` of [`side_offsets`]), least squares. Opposite sides moved by one shift
+/// have offsets of opposite sign; where the two together lie more than [`CUT_SIDE_PX`]
+/// inward, the more inward one is dropped: a bright streak or highlight of the panel's
+/// pattern along a side only ever eats into the dark region. Also says whether a side was
+/// dropped so. `None` when a pair of opposite sides has neither side left.
+fn shift_from_sides(sides: [(Option<f64>, [f64; 2]); 4]) -> Option<([f64; 2], bool)> {
+    let mut rows = Vec::with_capacity(4);
+    let mut cut = false;
+    for (i, j) in [(0, 2), (1, 3)] {
+        match (sides[i].0, sides[j].0) {
+            (Some(a), Some(b)) if a + b < -CUT_SIDE_PX => {
+                cut = true;
+                let keep = if a >= b { i } else { j };
+                rows.push((sides[keep].1, sides[keep].0?));
+            }
+            (Some(a), Some(b)) => {
+                rows.push((sides[i].1, a));
+                rows.push((sides[j].1, b));
+            }
+            (Some(a), None) => rows.push((sides[i].1, a)),
+            (None, Some(b)) => rows.push((sides[j].1, b)),
+            (None, None) => return None,
+        }
+    }
+    let (mut a, mut b, mut c, mut r0, mut r1) = (0.0, 0.0, 0.0, 0.0, 0.0);
+    for (n, o) in &rows {
+        a += n[0] * n[0];
+        b += n[0] * n[1];
+        c += n[1] * n[1];
+        r0 += n[0] * o;
+        r1 += n[1] * o;
+    }
+    let det = a * c - b * b;
+    (det > 0.25).then(|| ([(c * r0 - b * r1) / det, (a * r1 - b * r0) / det], cut))
 }
 
 /// Finds the slab and aligns the poses to the screen's outline, `rounds` times: each round
@@ -265,4 +579,81 @@ pub fn aligned_poses(
     }
     let slab = ScreenSlab::estimate_with_outline_poses(spec, frames, &current, poses, config)?;
     Ok((current, slab, report))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The outward normals of an upright rectangle's sides in the image, in the order
+    /// `x0 y0, x1 y0, x1 y1, x0 y1` (image v grows downwards).
+    const NORMALS: [[f64; 2]; 4] = [[0.0, -1.0], [1.0, 0.0], [0.0, 1.0], [-1.0, 0.0]];
+
+    fn sides_moved_by(shift: [f64; 2]) -> [(Option<f64>, [f64; 2]); 4] {
+        NORMALS.map(|n| (Some(n[0] * shift[0] + n[1] * shift[1]), n))
+    }
+
+    fn assert_near(got: [f64; 2], want: [f64; 2]) {
+        assert!(
+            (got[0] - want[0]).abs() < 1e-9 && (got[1] - want[1]).abs() < 1e-9,
+            "{got:?} vs {want:?}"
+        );
+    }
+
+    #[test]
+    fn sides_give_the_shift_and_a_side_cut_inward_is_dropped() {
+        let shift = [1.2, -0.7];
+        let (exact, cut) = shift_from_sides(sides_moved_by(shift)).expect("four sides");
+        assert_near(exact, shift);
+        assert!(!cut);
+        // A streak along the right side moves it 3 pixels inward: left alone gives x.
+        let mut cut = sides_moved_by(shift);
+        cut[1].0 = cut[1].0.map(|o| o - 3.0);
+        let (found, was_cut) = shift_from_sides(cut).expect("three sides");
+        assert_near(found, shift);
+        assert!(was_cut);
+        // An outline a pixel larger all round is no cut: both sides stay, and cancel.
+        let mut larger = sides_moved_by(shift);
+        for side in &mut larger {
+            side.0 = side.0.map(|o| o + 1.0);
+        }
+        let (found, cut) = shift_from_sides(larger).expect("four sides");
+        assert_near(found, shift);
+        assert!(!cut);
+        // One side of each pair fixes both directions; neither side of a pair fixes none.
+        let mut two = sides_moved_by(shift);
+        (two[0].0, two[3].0) = (None, None);
+        assert_near(shift_from_sides(two).expect("two sides").0, shift);
+        let mut none_in_x = sides_moved_by(shift);
+        (none_in_x[1].0, none_in_x[3].0) = (None, None);
+        assert_eq!(shift_from_sides(none_in_x), None);
+    }
+
+    #[test]
+    fn a_point_is_measured_outward_of_each_side_of_a_quadrilateral() {
+        let quad = [[10.0, 20.0], [50.0, 20.0], [50.0, 40.0], [10.0, 40.0]];
+        let near = |got: [f64; 4], want: [f64; 4]| {
+            assert!(
+                got.iter().zip(want).all(|(g, w)| (g - w).abs() < 1e-12),
+                "{got:?} vs {want:?}"
+            );
+        };
+        // Sides: top (y 20), right (x 50), bottom (y 40), left (x 10).
+        near(
+            outward_of_sides(&quad, [55.0, 30.0]),
+            [-10.0, 5.0, -10.0, -45.0],
+        );
+        near(
+            outward_of_sides(&quad, [30.0, 17.0]),
+            [3.0, -20.0, -23.0, -20.0],
+        );
+        assert_eq!(nearest_side(&outward_of_sides(&quad, [55.0, 30.0])), 1);
+        assert_eq!(nearest_side(&outward_of_sides(&quad, [30.0, 38.0])), 2);
+        // The other winding reads the same, side for side.
+        let reversed = [quad[1], quad[0], quad[3], quad[2]];
+        near(
+            outward_of_sides(&reversed, [55.0, 30.0]),
+            [-10.0, -45.0, -10.0, 5.0],
+        );
+    }
 }

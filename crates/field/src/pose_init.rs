@@ -248,6 +248,57 @@ fn fit_quad(
     }
     inside.sort_by(f32::total_cmp);
     let panel = f64::from(inside[inside.len() / 2]);
+    let edge = outline_points(region, amplitude, w, h, panel);
+    let distance = |p: [f64; 2], a: [f64; 2], b: [f64; 2]| {
+        let (dx, dy) = (b[0] - a[0], b[1] - a[1]);
+        let len = dx.hypot(dy).max(1e-9);
+        let t = ((p[0] - a[0]) * dx + (p[1] - a[1]) * dy) / (len * len);
+        let t = t.clamp(0.0, 1.0);
+        (p[0] - a[0] - t * dx).hypot(p[1] - a[1] - t * dy)
+    };
+    let mut quad = guess;
+    for round in 0..2 {
+        let mut lines = Vec::with_capacity(4);
+        for side in 0..4 {
+            let (a, b) = (quad[side], quad[(side + 1) % 4]);
+            let points: Vec<[f64; 2]> = edge
+                .iter()
+                .copied()
+                .filter(|&p| {
+                    let d = distance(p, a, b);
+                    let nearest =
+                        (0..4).all(|o| o == side || distance(p, quad[o], quad[(o + 1) % 4]) > d);
+                    let near_corner = quad.iter().any(|c| (p[0] - c[0]).hypot(p[1] - c[1]) < 3.0);
+                    nearest && !near_corner && (round == 0 || d < 1.5)
+                })
+                .collect();
+            if points.len() < 8 {
+                return None;
+            }
+            lines.push(fit_line(&points)?);
+        }
+        let mut next = [[0.0; 2]; 4];
+        for k in 0..4 {
+            // Corner k joins the side before it (k - 1) and the side from it (k).
+            next[k] = intersect(lines[(k + 3) % 4], lines[k])?;
+        }
+        quad = next;
+    }
+    Some(quad)
+}
+
+/// The sub-pixel points of `region`'s boundary: for each region pixel and each of its
+/// 4-neighbours outside it, where the amplitude, read along the step from the last region
+/// pixel through the next two, crosses halfway from `panel` (the region's level) to the
+/// background's two pixels out (the first one out mixes panel and wall); the midpoint of the
+/// step where the background two pixels out is not brighter than `panel`.
+pub(crate) fn outline_points(
+    region: &[bool],
+    amplitude: &[f32],
+    w: usize,
+    h: usize,
+    panel: f64,
+) -> Vec<[f64; 2]> {
     let at = |u: i64, v: i64| -> Option<f64> {
         (u >= 0 && v >= 0 && u < w as i64 && v < h as i64)
             .then(|| f64::from(amplitude[v as usize * w + u as usize]))
@@ -285,42 +336,7 @@ fn fit_quad(
             ]);
         }
     }
-    let distance = |p: [f64; 2], a: [f64; 2], b: [f64; 2]| {
-        let (dx, dy) = (b[0] - a[0], b[1] - a[1]);
-        let len = dx.hypot(dy).max(1e-9);
-        let t = ((p[0] - a[0]) * dx + (p[1] - a[1]) * dy) / (len * len);
-        let t = t.clamp(0.0, 1.0);
-        (p[0] - a[0] - t * dx).hypot(p[1] - a[1] - t * dy)
-    };
-    let mut quad = guess;
-    for round in 0..2 {
-        let mut lines = Vec::with_capacity(4);
-        for side in 0..4 {
-            let (a, b) = (quad[side], quad[(side + 1) % 4]);
-            let points: Vec<[f64; 2]> = edge
-                .iter()
-                .copied()
-                .filter(|&p| {
-                    let d = distance(p, a, b);
-                    let nearest =
-                        (0..4).all(|o| o == side || distance(p, quad[o], quad[(o + 1) % 4]) > d);
-                    let near_corner = quad.iter().any(|c| (p[0] - c[0]).hypot(p[1] - c[1]) < 3.0);
-                    nearest && !near_corner && (round == 0 || d < 1.5)
-                })
-                .collect();
-            if points.len() < 8 {
-                return None;
-            }
-            lines.push(fit_line(&points)?);
-        }
-        let mut next = [[0.0; 2]; 4];
-        for k in 0..4 {
-            // Corner k joins the side before it (k - 1) and the side from it (k).
-            next[k] = intersect(lines[(k + 3) % 4], lines[k])?;
-        }
-        quad = next;
-    }
-    Some(quad)
+    edge
 }
 
 /// A line through `points` (total least squares): a point on it and its unit direction.

@@ -11,30 +11,38 @@ use nirf_tof::{PhaseFrame, Pose, SensorSpec};
 /// A 150 x 70 mm dark screen at z = 0 (amplitude 10) on a bright wall (amplitude 400), seen
 /// from `pose`.
 fn frame(spec: &SensorSpec, pose: &Pose) -> PhaseFrame {
-    frame_with_streak(spec, pose, None)
+    frame_with_streaks(spec, pose, &[])
 }
 
-/// [`frame`], with a bright vertical streak of the panel's pattern (amplitude 900) from top to
-/// bottom of the screen over `streak = [x0, x1]` (metres), as a streak panel shows when the
-/// sensor faces that column.
-fn frame_with_streak(spec: &SensorSpec, pose: &Pose, streak: Option<[f64; 2]>) -> PhaseFrame {
+/// [`frame`], with bright vertical streaks of the panel's pattern (amplitude 900) from top to
+/// bottom of the screen over each `[x0, x1]` of `streaks` (metres), as a streak panel shows
+/// when the sensor faces those columns. Each pixel is the mean of 4 x 4 samples over its
+/// square, so that the pixels along an edge mix both sides as a lens's do.
+fn frame_with_streaks(spec: &SensorSpec, pose: &Pose, streaks: &[[f64; 2]]) -> PhaseFrame {
+    const SUB: usize = 4;
     let mut f = PhaseFrame::zeros(spec.width, spec.height);
     let iso = pose.isometry();
+    let o = iso.translation.vector;
     for i in 0..f.p1.len() {
         let (u, v) = (
             (i % spec.width as usize) as f64,
             (i / spec.width as usize) as f64,
         );
-        let rc = spec.intrinsics.ray_camera(u, v);
-        let d = iso.rotation * Vector3::new(rc[0], rc[1], rc[2]);
-        let o = iso.translation.vector;
-        let p = o + d * (-o.z / d.z);
-        let in_streak = streak.is_some_and(|[x0, x1]| p.x >= x0 && p.x <= x1);
-        let a = if p.x.abs() <= 0.075 && p.y.abs() <= 0.035 {
-            if in_streak { 900.0 } else { 10.0 }
-        } else {
-            400.0
-        };
+        let mut sum = 0.0;
+        for s in 0..SUB * SUB {
+            let su = u - 0.5 + ((s % SUB) as f64 + 0.5) / SUB as f64;
+            let sv = v - 0.5 + ((s / SUB) as f64 + 0.5) / SUB as f64;
+            let rc = spec.intrinsics.ray_camera(su, sv);
+            let d = iso.rotation * Vector3::new(rc[0], rc[1], rc[2]);
+            let p = o + d * (-o.z / d.z);
+            let in_streak = streaks.iter().any(|[x0, x1]| p.x >= *x0 && p.x <= *x1);
+            sum += if p.x.abs() <= 0.075 && p.y.abs() <= 0.035 {
+                if in_streak { 900.0 } else { 10.0 }
+            } else {
+                400.0
+            };
+        }
+        let a = (sum / (SUB * SUB) as f64) as f32;
         f.p1[i] = a;
         f.amplitude[i] = a;
     }
@@ -138,9 +146,18 @@ fn a_frame_without_an_outline_keeps_its_pose() {
     assert_eq!(aligned[0], pose);
 }
 
-#[test]
-fn a_frame_whose_screen_a_bright_streak_cuts_keeps_its_pose() {
-    let spec = SensorSpec::nimbus_3d();
+/// Four frames seen from either side of the phone screen, tracked 0.3 degrees off in pan and
+/// 0.2 in tilt; frame 1 shows `streaks`. Returns the exact poses, the tracked ones and
+/// their alignment.
+fn align_with_streaks_in_frame_1(
+    spec: &SensorSpec,
+    streaks: &[[f64; 2]],
+) -> (
+    Vec<Pose>,
+    Vec<Pose>,
+    Vec<Pose>,
+    nirf_field::outline_align::AlignReport,
+) {
     let (mut frames, mut tracked, mut exact) = (Vec::new(), Vec::new(), Vec::new());
     for (k, x) in [-0.15, -0.05, 0.05, 0.15].into_iter().enumerate() {
         let pose = Pose::look_at(
@@ -149,40 +166,64 @@ fn a_frame_whose_screen_a_bright_streak_cuts_keeps_its_pose() {
             Vector3::y(),
             0.0,
         );
-        // In frame 1 a streak runs down the screen right of its centre: the dark region
-        // around the centre is only the screen's left 70%.
-        let streak = (k == 1).then_some([0.03, 0.045]);
-        frames.push(frame_with_streak(&spec, &pose, streak));
+        let shown: &[[f64; 2]] = if k == 1 { streaks } else { &[] };
+        frames.push(frame_with_streaks(spec, &pose, shown));
         let mut iso = pose.isometry();
         iso.rotation *=
             UnitQuaternion::from_euler_angles(0.2f64.to_radians(), 0.3f64.to_radians(), 0.0);
         tracked.push(Pose::from_isometry(&iso));
         exact.push(pose);
     }
-    let (aligned, report) = align_phone(&spec, &frames, &tracked);
+    let (aligned, report) = align_phone(spec, &frames, &tracked);
+    (exact, tracked, aligned, report)
+}
+
+#[test]
+fn a_frame_whose_screen_a_bright_streak_cuts_is_centred_by_its_sides() {
+    let spec = SensorSpec::nimbus_3d();
+    // In frame 1 a streak runs down the screen right of its centre: the dark region around
+    // the centre is only the screen's left 70%, and its centroid a quarter of the screen
+    // off.
+    let (exact, tracked, aligned, report) = align_with_streaks_in_frame_1(&spec, &[[0.03, 0.045]]);
     assert_eq!(
-        (report.aligned, report.cut, report.skipped),
-        (3, 1, 0),
+        (report.aligned, report.cut, report.skipped, report.by_sides),
+        (3, 1, 0, 1),
         "{report:?}"
     );
-    // The cut frame keeps its tracked pose: 0.36 degrees off, not the degrees that turning
-    // onto the left part's centroid would give.
-    assert_eq!(aligned[1], tracked[1]);
-    let turn_deg = |a: &Pose, b: &Pose| {
-        (a.isometry().rotation.inverse() * b.isometry().rotation)
-            .angle()
-            .to_degrees()
+    let miss = |pose: &Pose, exact: &Pose| {
+        let (got, want) = (centre_pixel(&spec, pose), centre_pixel(&spec, exact));
+        (got.0 - want.0).hypot(got.1 - want.1)
     };
-    assert!(turn_deg(&aligned[1], &exact[1]) < 0.4);
-    // The others are aligned as before.
+    // Tracked, the frame puts the screen's centre a pixel and a half off; its four sides
+    // (the dark pixels either side of the streak) put it back.
+    assert!(miss(&tracked[1], &exact[1]) > 1.0);
+    assert!(
+        miss(&aligned[1], &exact[1]) < 0.3,
+        "{}",
+        miss(&aligned[1], &exact[1])
+    );
     for k in [0, 2, 3] {
         assert!(
-            turn_deg(&aligned[k], &exact[k]) < turn_deg(&tracked[k], &exact[k]) / 2.0,
+            miss(&aligned[k], &exact[k]) < miss(&tracked[k], &exact[k]) / 3.0,
             "frame {k}"
         );
     }
-    // Without the streak, that frame is aligned too.
-    frames[1] = frame(&spec, &exact[1]);
-    let (_, report) = align_phone(&spec, &frames, &tracked);
-    assert_eq!((report.aligned, report.cut), (4, 0), "{report:?}");
+    // A second streak along its right side moves that side 3 pixels inward: the side is
+    // dropped and the left one centres the frame alone.
+    let (exact, tracked, aligned, report) =
+        align_with_streaks_in_frame_1(&spec, &[[0.03, 0.045], [0.068, 0.075]]);
+    assert_eq!((report.cut, report.by_sides), (1, 1), "{report:?}");
+    assert!(miss(&tracked[1], &exact[1]) > 1.0);
+    assert!(
+        miss(&aligned[1], &exact[1]) < 0.3,
+        "{}",
+        miss(&aligned[1], &exact[1])
+    );
+    // Without the streak, that frame is aligned by its region like the others.
+    let (_, _, _, report) = align_with_streaks_in_frame_1(&spec, &[]);
+    assert_eq!(
+        (report.aligned, report.cut, report.by_sides),
+        (4, 0, 0),
+        "{report:?}"
+    );
 }
