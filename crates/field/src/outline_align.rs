@@ -35,9 +35,8 @@ pub struct AlignReport {
     /// disagrees with the projected rectangle's, as when a bright streak cuts it).
     #[serde(default)]
     pub cut: usize,
-    /// Frames centred by their outline's sides instead of their region's centroid: of those
-    /// skipped or cut, the ones whose sides could be read, and the aligned ones one of whose
-    /// sides a highlight has cut (see [`align_to_outline`]).
+    /// Of the frames skipped or cut, those centred by their outline's sides instead of their
+    /// region's centroid (see [`align_to_outline`]).
     #[serde(default)]
     pub by_sides: usize,
     /// Median image shift corrected (before the correction), pixels.
@@ -308,9 +307,30 @@ fn nearest_side(outward: &[f64; 4]) -> usize {
 /// bright streak cuts in two. With the panel's level, and which sides have a wall at least
 /// twice as bright as the panel beside them (the others cannot be read).
 fn dark_near(frame: &PhaseFrame, guess: &Quad) -> Option<(Vec<bool>, f64, [bool; 4])> {
-    let w = frame.width as usize;
+    let (w, h) = (frame.width as usize, frame.height as usize);
+    // Only the pixels of the box around `guess` out to the wall's ring are read; the rest
+    // lie beyond every reach.
+    let far = SIDE_REACH_PX + 6.0;
+    let span = |axis: usize, size: usize| {
+        let (lo, hi) = guess
+            .iter()
+            .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), c| {
+                (lo.min(c[axis]), hi.max(c[axis]))
+            });
+        let lo = (lo - far).floor().clamp(0.0, size as f64) as usize;
+        let hi = (hi + far).ceil().clamp(0.0, size as f64) as usize;
+        lo..hi.max(lo)
+    };
+    let (us, vs) = (span(0, w), span(1, h));
     let outward: Vec<[f64; 4]> = (0..frame.len())
-        .map(|i| outward_of_sides(guess, [(i % w) as f64, (i / w) as f64]))
+        .map(|i| {
+            let (u, v) = (i % w, i / w);
+            if us.contains(&u) && vs.contains(&v) {
+                outward_of_sides(guess, [u as f64, v as f64])
+            } else {
+                [far; 4]
+            }
+        })
         .collect();
     let beyond = |o: &[f64; 4]| o.iter().copied().fold(f64::NEG_INFINITY, f64::max);
     let quantile = |mut v: Vec<f32>, q: f64| -> Option<f32> {
@@ -432,10 +452,10 @@ fn turn_onto(
 
 /// Centres by their outline's sides ([`side_offsets`], read around the screen projected
 /// from the frame's pose) the frames the region's centroid could not align (those not
-/// `turned`), and the aligned frames one of whose sides is cut: a highlight along one side
-/// leaves the region's area within its tolerance but moves its centroid by a pixel or two
-/// (Fold4's near-square panel, for runs of frames), while a region whose four sides agree
-/// keeps its centroid, the less noisy of the two. Each side read says how far the screen lies along that side's normal
+/// `turned`). The aligned frames keep their centroid's turn: over all frames the centroid
+/// is the less noisy of the two, even where a highlight along one side pulls it (measured on
+/// tracked AXON20 and Fold4 scans: sides for those frames too left the screen's centre
+/// 0.25 and 0.35 pixel rms off from frame to frame in x, against 0.09 and 0.27). Each side read says how far the screen lies along that side's normal
 /// from where the pose puts it, less what the aligned frames' sides say at their aligned
 /// poses (the median per side): a rectangle a little larger or smaller than the outline,
 /// and the difference between a region's centroid and its sides, are then the same for both
@@ -489,7 +509,7 @@ fn centre_by_sides(
         for (side, usual) in corrected.iter_mut().zip(&usual) {
             side.0 = side.0.zip(*usual).map(|(offset, usual)| offset - usual);
         }
-        let Some((shift, _)) = shift_from_sides(corrected) else {
+        let Some(shift) = shift_from_sides(corrected) else {
             continue;
         };
         let Some(start) = projected_centre(spec, &poses[k], slab, rect) else {
@@ -517,15 +537,13 @@ const CUT_SIDE_PX: f64 = 1.0;
 /// x1 y1, x0 y1` of [`side_offsets`]), least squares. Opposite sides moved by one shift
 /// have offsets of opposite sign; where the two together lie more than [`CUT_SIDE_PX`]
 /// inward, the more inward one is dropped: a bright streak or highlight of the panel's
-/// pattern along a side only ever eats into the dark region. Also says whether a side was
-/// dropped so. `None` when a pair of opposite sides has neither side left.
-fn shift_from_sides(sides: [(Option<f64>, [f64; 2]); 4]) -> Option<([f64; 2], bool)> {
+/// pattern along a side only ever eats into the dark region. `None` when a pair of opposite
+/// sides has neither side left.
+fn shift_from_sides(sides: [(Option<f64>, [f64; 2]); 4]) -> Option<[f64; 2]> {
     let mut rows = Vec::with_capacity(4);
-    let mut cut = false;
     for (i, j) in [(0, 2), (1, 3)] {
         match (sides[i].0, sides[j].0) {
             (Some(a), Some(b)) if a + b < -CUT_SIDE_PX => {
-                cut = true;
                 let keep = if a >= b { i } else { j };
                 rows.push((sides[keep].1, sides[keep].0?));
             }
@@ -547,7 +565,7 @@ fn shift_from_sides(sides: [(Option<f64>, [f64; 2]); 4]) -> Option<([f64; 2], bo
         r1 += n[1] * o;
     }
     let det = a * c - b * b;
-    (det > 0.25).then(|| ([(c * r0 - b * r1) / det, (a * r1 - b * r0) / det], cut))
+    (det > 0.25).then(|| [(c * r0 - b * r1) / det, (a * r1 - b * r0) / det])
 }
 
 /// Finds the slab and aligns the poses to the screen's outline, `rounds` times: each round
@@ -603,27 +621,22 @@ mod tests {
     #[test]
     fn sides_give_the_shift_and_a_side_cut_inward_is_dropped() {
         let shift = [1.2, -0.7];
-        let (exact, cut) = shift_from_sides(sides_moved_by(shift)).expect("four sides");
+        let exact = shift_from_sides(sides_moved_by(shift)).expect("four sides");
         assert_near(exact, shift);
-        assert!(!cut);
         // A streak along the right side moves it 3 pixels inward: left alone gives x.
         let mut cut = sides_moved_by(shift);
         cut[1].0 = cut[1].0.map(|o| o - 3.0);
-        let (found, was_cut) = shift_from_sides(cut).expect("three sides");
-        assert_near(found, shift);
-        assert!(was_cut);
+        assert_near(shift_from_sides(cut).expect("three sides"), shift);
         // An outline a pixel larger all round is no cut: both sides stay, and cancel.
         let mut larger = sides_moved_by(shift);
         for side in &mut larger {
             side.0 = side.0.map(|o| o + 1.0);
         }
-        let (found, cut) = shift_from_sides(larger).expect("four sides");
-        assert_near(found, shift);
-        assert!(!cut);
+        assert_near(shift_from_sides(larger).expect("four sides"), shift);
         // One side of each pair fixes both directions; neither side of a pair fixes none.
         let mut two = sides_moved_by(shift);
         (two[0].0, two[3].0) = (None, None);
-        assert_near(shift_from_sides(two).expect("two sides").0, shift);
+        assert_near(shift_from_sides(two).expect("two sides"), shift);
         let mut none_in_x = sides_moved_by(shift);
         (none_in_x[1].0, none_in_x[3].0) = (None, None);
         assert_eq!(shift_from_sides(none_in_x), None);
