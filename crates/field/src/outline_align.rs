@@ -568,6 +568,43 @@ fn shift_from_sides(sides: [(Option<f64>, [f64; 2]); 4]) -> Option<[f64; 2]> {
     (det > 0.25).then(|| [(c * r0 - b * r1) / det, (a * r1 - b * r0) / det])
 }
 
+/// The screen's rectangle on `slab`'s plane (`[x0, y0, x1, y1]`, local metres): the slab's
+/// extent less its margin.
+fn screen_rect(slab: &ScreenSlab, config: &SlabConfig) -> [f64; 4] {
+    let m = config.margin_m;
+    [
+        slab.min[0] + m,
+        slab.min[1] + m,
+        slab.max[0] - m,
+        slab.max[1] - m,
+    ]
+}
+
+/// Centres by their outline's sides the frames of a scan without poses that
+/// [`crate::pose_init::initial_poses`] placed between their neighbours (those not `placed`
+/// from their own screen), as [`align_to_outline`] centres a tracked scan's frames whose
+/// region is cut; the frames placed from their own screen are the reference for each side's
+/// usual offset. Returns the poses and how many frames were centred; the others keep their
+/// pose.
+///
+/// Seen head on, a streak panel's highlight cuts the dark region, and the frames so cut come
+/// in runs: placed between their neighbours, they take a view of the screen interpolated over
+/// the run, and the hand's shake (a few tenths of a degree from frame to frame) leaves each
+/// a pixel or two from where it sees the screen.
+pub fn centre_borrowed_by_sides(
+    spec: &SensorSpec,
+    frames: &[PhaseFrame],
+    poses: &[Pose],
+    placed: &[bool],
+    slab: &ScreenSlab,
+    config: &SlabConfig,
+) -> (Vec<Pose>, usize) {
+    let mut out = poses.to_vec();
+    let rect = screen_rect(slab, config);
+    let centred = centre_by_sides(spec, frames, poses, &mut out, placed, slab, rect);
+    (out, centred)
+}
+
 /// Finds the slab and aligns the poses to the screen's outline, `rounds` times: each round
 /// fits the slab with the current poses and aligns the original poses to it. Returns the
 /// aligned poses, the slab fitted with them, and the last round's report.
@@ -586,13 +623,7 @@ pub fn aligned_poses(
         ScreenHint::resolve(config.prompt.as_ref(), spec, frames, poses)?.seeds(spec, poses);
     for _ in 0..rounds {
         let slab = ScreenSlab::estimate_with_outline_poses(spec, frames, &current, poses, config)?;
-        let m = config.margin_m;
-        let rect = [
-            slab.min[0] + m,
-            slab.min[1] + m,
-            slab.max[0] - m,
-            slab.max[1] - m,
-        ];
+        let rect = screen_rect(&slab, config);
         (current, report) = align_to_outline(spec, frames, poses, &slab, rect, &seeds, config);
     }
     let slab = ScreenSlab::estimate_with_outline_poses(spec, frames, &current, poses, config)?;

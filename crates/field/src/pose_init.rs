@@ -33,9 +33,11 @@
 //! outline's errors do not), and each frame is turned to see the screen's centre where its
 //! own outline shows it, its turn about that direction the smoothed one. Frames in which no
 //! screen is found, or whose dark region is not the screen's size (seen head on, the
-//! highlight covers the panel or cuts it short), are placed between their neighbours: on the
+//! highlight covers the panel or cuts it short; or a few pixels short of the sweep's
+//! outline; or with a side no line fits), are placed between their neighbours: on the
 //! smoothed sweep at their time, turned in proportion between the placed frames around
-//! them; refinement moves them from there.
+//! them. [`crate::outline_align::centre_borrowed_by_sides`] then centres them by the sides
+//! of their outline that can be read, and refinement moves them from there.
 //!
 //! A screen off the image centre (clutter, a sensor aimed askew) is found from an operator's
 //! prompt in one frame: the search starts there and follows the outline from frame to frame.
@@ -77,9 +79,18 @@ pub struct InitReport {
     /// Frames placed between their neighbours (no outline, or no plane, found in them, or a
     /// region of another size than the screen's).
     pub borrowed: usize,
-    /// Of those, the frames whose dark region was of another size than the screen's.
+    /// Of those, the frames whose dark region was of another size than the screen's, or
+    /// narrower or lower in the image than the sweep around it, or whose outline's sides
+    /// did not fit lines where other frames' did.
     #[serde(default)]
     pub partial: usize,
+    /// The frames placed between their neighbours, by index.
+    #[serde(default)]
+    pub borrowed_frames: Vec<usize>,
+    /// Of those, the frames then centred by their outline's sides
+    /// ([`crate::outline_align::centre_borrowed_by_sides`]).
+    #[serde(default)]
+    pub by_sides: usize,
     /// Median width and height of the outline's rectangle over the frames that showed one,
     /// metres.
     pub median_size_m: [f64; 2],
@@ -559,6 +570,21 @@ pub fn initial_poses(
             partial += 1;
         }
     }
+    // Where the outlines' sides fit lines, a frame whose sides do not (seen head on, the
+    // highlight breaks one) would be placed by its region's rectangle, which a highlight
+    // across its end moves: on a 120-frame AXON20 sweep the two such frames were placed
+    // 2.8 and 4.2 pixels off. It is placed between its neighbours too, as is one whose
+    // outline falls short of the sweep's ([`short_of_the_sweep`]).
+    let window = half_window(PLACED_SMOOTH_SHARE, frames.len());
+    let short = short_of_the_sweep(&found, window);
+    let outlines = found.iter().flatten().any(|(_, quad)| quad.is_some());
+    for (f, short) in found.iter_mut().zip(short) {
+        let sideless = outlines && f.as_ref().is_some_and(|(_, quad)| quad.is_none());
+        if short || sideless {
+            *f = None;
+            partial += 1;
+        }
+    }
     let placed: Vec<usize> = (0..frames.len()).filter(|&k| found[k].is_some()).collect();
     // Each placed frame's screen: the one mapping the rectangle of that size onto its
     // outline's corners, else (no outline's sides fitted) its plane's.
@@ -615,7 +641,6 @@ pub fn initial_poses(
         .enumerate()
         .filter_map(|(k, s)| s.map(|s| (k as f64, s.sensor_pose().position())))
         .collect();
-    let window = half_window(PLACED_SMOOTH_SHARE, frames.len());
     let screens = with_smoothed_turns(&own, window);
     let own: Vec<Option<Pose>> = screens
         .iter()
@@ -635,11 +660,57 @@ pub fn initial_poses(
         borrowed: frames.len() - placed.len(),
         median_size_m: size,
         partial,
+        borrowed_frames: (0..frames.len()).filter(|&k| found[k].is_none()).collect(),
+        by_sides: 0,
         levelled: levelling.turned,
         median_levelling_deg: levelling.median_turn_rad.to_degrees(),
         ranged,
     };
     Ok((poses, report))
+}
+
+/// An outline is taken to be cut short when its width or height in the image falls short of
+/// the sweep's by more than this many pixels ([`short_of_the_sweep`]).
+const MAX_OUTLINE_SHORT_PX: f64 = 2.0;
+
+/// Which frames' outlines (`found`, their corners in the image) are narrower or lower in
+/// the image than the sweep around them has the screen, by more than
+/// [`MAX_OUTLINE_SHORT_PX`]: the sweep's is the robust local quadratic
+/// ([`smoothed_position`]) over `window` frames on either side through the other frames'
+/// widths and heights (the mean of each pair of opposite sides). As the sensor comes to
+/// face a streak panel, its highlight eats into one side of the dark region for a frame or
+/// two before it cuts it, and an outline a few pixels short puts the screen's centre half
+/// that far off: on a 120-frame AXON30 sweep the frames on either side of the run seen head
+/// on were placed 3.3 and 3.6 pixels off, within the size check's 15%.
+fn short_of_the_sweep(found: &[Option<FoundScreen>], window: usize) -> Vec<bool> {
+    let side = |q: &Quad, i: usize| {
+        let (a, b) = (q[i], q[(i + 1) % 4]);
+        (b[0] - a[0]).hypot(b[1] - a[1])
+    };
+    let sizes: Vec<(f64, Vector3<f64>)> = found
+        .iter()
+        .enumerate()
+        .filter_map(|(k, f)| {
+            let q = f.as_ref()?.1?;
+            let size = [
+                0.5 * (side(&q, 0) + side(&q, 2)),
+                0.5 * (side(&q, 1) + side(&q, 3)),
+            ];
+            Some((k as f64, Vector3::new(size[0], size[1], 0.0)))
+        })
+        .collect();
+    let mut short = vec![false; found.len()];
+    if window == 0 {
+        return short;
+    }
+    for (t, size) in &sizes {
+        let others: Vec<(f64, Vector3<f64>)> =
+            sizes.iter().filter(|(u, _)| u != t).copied().collect();
+        if let Some(sweep) = smoothed_position(&others, *t, window) {
+            short[*t as usize] = (0..2).any(|i| sweep[i] - size[i] > MAX_OUTLINE_SHORT_PX);
+        }
+    }
+    short
 }
 
 /// Turns `screen` about its normal onto the outline's sides (`quad`, its corners in the
@@ -1111,5 +1182,46 @@ mod tests {
         assert!((c - s.centre).norm() < 1e-12, "{c:?}");
         let n = pose.isometry().rotation.inverse() * Vector3::z();
         assert!((n - z).norm() < 1e-12, "{n:?}");
+    }
+
+    #[test]
+    fn an_outline_a_few_pixels_short_of_the_sweeps_is_found() {
+        // A sweep whose screen grows from 60 x 30 to 80 x 40 pixels in the image, the
+        // outlines' widths and heights off by up to 0.3 pixel (a fixed pseudo-random
+        // sequence). A highlight eats 3 pixels into frame 20's width and into frame 41's
+        // height; frame 30 is a pixel short, within what the test allows.
+        let screen = ScreenInCamera {
+            centre: Vector3::new(0.0, 0.0, 0.4),
+            axes: Matrix3::identity(),
+            size: [0.15, 0.07],
+        };
+        let cut = |k: usize| match k {
+            20 => [3.0, 0.0],
+            41 => [0.0, 3.0],
+            30 => [1.0, 0.0],
+            _ => [0.0, 0.0],
+        };
+        let mut found: Vec<Option<FoundScreen>> = (0..60)
+            .map(|k| {
+                let t = k as f64 / 59.0;
+                let noise = |i: f64| 0.3 * (k as f64 * 12.9898 + i * 78.233).sin();
+                let w = 60.0 + 20.0 * t + noise(0.0) - cut(k)[0];
+                let h = 30.0 + 10.0 * t + noise(1.0) - cut(k)[1];
+                let (u, v) = (100.0 + 0.3 * k as f64, 50.0);
+                let quad = [[u, v], [u + w, v], [u + w, v + h], [u, v + h]];
+                Some((screen, Some(quad)))
+            })
+            .collect();
+        // A frame whose sides fit no line, and one without a screen, are not compared.
+        found[10] = found[10].map(|(s, _)| (s, None));
+        found[50] = None;
+        let short: Vec<usize> = short_of_the_sweep(&found, 9)
+            .iter()
+            .enumerate()
+            .filter_map(|(k, s)| s.then_some(k))
+            .collect();
+        assert_eq!(short, vec![20, 41]);
+        // No window, no sweep to compare with.
+        assert!(short_of_the_sweep(&found, 0).iter().all(|s| !s));
     }
 }

@@ -10,7 +10,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::error::{FieldError, Result};
 use crate::model::{FieldConfig, LobeConfig, SurfacePrior};
-use crate::outline_align::aligned_poses;
+use crate::outline_align::{aligned_poses, centre_borrowed_by_sides};
 use crate::pose_init::{InitReport, initial_poses};
 use crate::pose_smooth::tracked_poses;
 use crate::render::{GridPlacement, RayBatch, Sampling};
@@ -101,7 +101,7 @@ impl ScanData {
             .map(|k| bundle.read_phase_frame(k))
             .collect::<std::result::Result<_, _>>()?;
         let spec = bundle.sensor().clone();
-        let (poses, pose_init) = if m.has_poses() {
+        let (poses, mut pose_init) = if m.has_poses() {
             let poses: Vec<Pose> = m.frames.iter().filter_map(|f| f.pose).collect();
             if poses.len() != phase.len() {
                 return Err(FieldError::Data(format!(
@@ -127,7 +127,27 @@ impl ScanData {
             (aligned, slab)
         } else {
             let slab = ScreenSlab::estimate(&spec, &phase, &poses, slab_config)?;
-            (poses, slab)
+            match pose_init.as_mut() {
+                // Frames placed between their neighbours are centred by their own outline's
+                // sides where those can be read, and the slab is fitted again with them.
+                Some(report) if !report.borrowed_frames.is_empty() => {
+                    let placed: Vec<bool> = (0..poses.len())
+                        .map(|k| !report.borrowed_frames.contains(&k))
+                        .collect();
+                    let (centred, count) = centre_borrowed_by_sides(
+                        &spec,
+                        &phase,
+                        &poses,
+                        &placed,
+                        &slab,
+                        slab_config,
+                    );
+                    report.by_sides = count;
+                    let slab = ScreenSlab::estimate(&spec, &phase, &centred, slab_config)?;
+                    (centred, slab)
+                }
+                _ => (poses, slab),
+            }
         };
         let mut frames = Vec::with_capacity(phase.len());
         let mut amps = Vec::new();

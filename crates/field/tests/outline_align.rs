@@ -3,7 +3,7 @@
 
 use nalgebra::{UnitQuaternion, Vector3};
 use nirf_field::ScreenSlab;
-use nirf_field::outline_align::align_to_outline;
+use nirf_field::outline_align::{align_to_outline, centre_borrowed_by_sides};
 use nirf_field::screen_prompt::MaskSeed;
 use nirf_field::slab::SlabConfig;
 use nirf_tof::{PhaseFrame, Pose, SensorSpec};
@@ -226,4 +226,69 @@ fn a_frame_whose_screen_a_bright_streak_cuts_is_centred_by_its_sides() {
         (4, 0, 0),
         "{report:?}"
     );
+}
+
+#[test]
+fn a_frame_placed_between_its_neighbours_is_centred_by_its_sides() {
+    let spec = SensorSpec::nimbus_3d();
+    // A scan without poses: frames 0, 2 and 3 were placed from their own outline, frame 1
+    // (seen head on, a streak cutting its dark region and a second one along its right
+    // side) between its neighbours, which left its view 0.3 degrees off in pan and 0.2 in
+    // tilt.
+    let (mut frames, mut placed, mut exact) = (Vec::new(), Vec::new(), Vec::new());
+    for (k, x) in [-0.15, -0.05, 0.05, 0.15].into_iter().enumerate() {
+        let pose = Pose::look_at(
+            Vector3::new(x, 0.02, -0.6),
+            Vector3::new(0.01, -0.005, 0.0),
+            Vector3::y(),
+            0.0,
+        );
+        let streaks: &[[f64; 2]] = if k == 1 {
+            &[[0.03, 0.045], [0.068, 0.075]]
+        } else {
+            &[]
+        };
+        frames.push(frame_with_streaks(&spec, &pose, streaks));
+        let mut iso = pose.isometry();
+        if k == 1 {
+            iso.rotation *=
+                UnitQuaternion::from_euler_angles(0.2f64.to_radians(), 0.3f64.to_radians(), 0.0);
+        }
+        placed.push(Pose::from_isometry(&iso));
+        exact.push(pose);
+    }
+    let own = [true, false, true, true];
+    let (centred, count) = centre_borrowed_by_sides(
+        &spec,
+        &frames,
+        &placed,
+        &own,
+        &phone_slab(),
+        &SlabConfig::default(),
+    );
+    assert_eq!(count, 1);
+    let miss = |pose: &Pose, exact: &Pose| {
+        let (got, want) = (centre_pixel(&spec, pose), centre_pixel(&spec, exact));
+        (got.0 - want.0).hypot(got.1 - want.1)
+    };
+    assert!(miss(&placed[1], &exact[1]) > 1.0);
+    assert!(
+        miss(&centred[1], &exact[1]) < 0.3,
+        "{}",
+        miss(&centred[1], &exact[1])
+    );
+    // The frames placed from their own outline are the reference and keep their poses.
+    for k in [0, 2, 3] {
+        assert_eq!(centred[k], placed[k], "frame {k}");
+    }
+    // Every frame placed from its own outline: nothing to centre.
+    let (kept, count) = centre_borrowed_by_sides(
+        &spec,
+        &frames,
+        &placed,
+        &[true; 4],
+        &phone_slab(),
+        &SlabConfig::default(),
+    );
+    assert_eq!((count, kept), (0, placed));
 }
