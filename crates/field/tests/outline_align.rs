@@ -146,19 +146,14 @@ fn a_frame_without_an_outline_keeps_its_pose() {
     assert_eq!(aligned[0], pose);
 }
 
-/// Four frames seen from either side of the phone screen, tracked 0.3 degrees off in pan and
-/// 0.2 in tilt; frame 1 shows `streaks`. Returns the exact poses, the tracked ones and
-/// their alignment.
-fn align_with_streaks_in_frame_1(
+/// Four frames seen from either side of the phone screen, frame 1 showing `streaks`:
+/// the frames, their exact poses, and those poses turned 0.3 degrees off in pan and 0.2 in
+/// tilt.
+fn four_frames_with_streaks_in_frame_1(
     spec: &SensorSpec,
     streaks: &[[f64; 2]],
-) -> (
-    Vec<Pose>,
-    Vec<Pose>,
-    Vec<Pose>,
-    nirf_field::outline_align::AlignReport,
-) {
-    let (mut frames, mut tracked, mut exact) = (Vec::new(), Vec::new(), Vec::new());
+) -> (Vec<PhaseFrame>, Vec<Pose>, Vec<Pose>) {
+    let (mut frames, mut exact, mut off) = (Vec::new(), Vec::new(), Vec::new());
     for (k, x) in [-0.15, -0.05, 0.05, 0.15].into_iter().enumerate() {
         let pose = Pose::look_at(
             Vector3::new(x, 0.02, -0.6),
@@ -171,11 +166,32 @@ fn align_with_streaks_in_frame_1(
         let mut iso = pose.isometry();
         iso.rotation *=
             UnitQuaternion::from_euler_angles(0.2f64.to_radians(), 0.3f64.to_radians(), 0.0);
-        tracked.push(Pose::from_isometry(&iso));
+        off.push(Pose::from_isometry(&iso));
         exact.push(pose);
     }
+    (frames, exact, off)
+}
+
+/// [`four_frames_with_streaks_in_frame_1`], tracked by the poses that are off, and aligned.
+/// Returns the exact poses, the tracked ones and their alignment.
+fn align_with_streaks_in_frame_1(
+    spec: &SensorSpec,
+    streaks: &[[f64; 2]],
+) -> (
+    Vec<Pose>,
+    Vec<Pose>,
+    Vec<Pose>,
+    nirf_field::outline_align::AlignReport,
+) {
+    let (frames, exact, tracked) = four_frames_with_streaks_in_frame_1(spec, streaks);
     let (aligned, report) = align_phone(spec, &frames, &tracked);
     (exact, tracked, aligned, report)
+}
+
+/// How far `pose` puts the screen's centre in the image from where `exact` does, pixels.
+fn centre_miss(spec: &SensorSpec, pose: &Pose, exact: &Pose) -> f64 {
+    let (got, want) = (centre_pixel(spec, pose), centre_pixel(spec, exact));
+    (got.0 - want.0).hypot(got.1 - want.1)
 }
 
 #[test]
@@ -190,10 +206,7 @@ fn a_frame_whose_screen_a_bright_streak_cuts_is_centred_by_its_sides() {
         (3, 1, 0, 1),
         "{report:?}"
     );
-    let miss = |pose: &Pose, exact: &Pose| {
-        let (got, want) = (centre_pixel(&spec, pose), centre_pixel(&spec, exact));
-        (got.0 - want.0).hypot(got.1 - want.1)
-    };
+    let miss = |pose: &Pose, exact: &Pose| centre_miss(&spec, pose, exact);
     // Tracked, the frame puts the screen's centre a pixel and a half off; its four sides
     // (the dark pixels either side of the streak) put it back.
     assert!(miss(&tracked[1], &exact[1]) > 1.0);
@@ -235,28 +248,10 @@ fn a_frame_placed_between_its_neighbours_is_centred_by_its_sides() {
     // (seen head on, a streak cutting its dark region and a second one along its right
     // side) between its neighbours, which left its view 0.3 degrees off in pan and 0.2 in
     // tilt.
-    let (mut frames, mut placed, mut exact) = (Vec::new(), Vec::new(), Vec::new());
-    for (k, x) in [-0.15, -0.05, 0.05, 0.15].into_iter().enumerate() {
-        let pose = Pose::look_at(
-            Vector3::new(x, 0.02, -0.6),
-            Vector3::new(0.01, -0.005, 0.0),
-            Vector3::y(),
-            0.0,
-        );
-        let streaks: &[[f64; 2]] = if k == 1 {
-            &[[0.03, 0.045], [0.068, 0.075]]
-        } else {
-            &[]
-        };
-        frames.push(frame_with_streaks(&spec, &pose, streaks));
-        let mut iso = pose.isometry();
-        if k == 1 {
-            iso.rotation *=
-                UnitQuaternion::from_euler_angles(0.2f64.to_radians(), 0.3f64.to_radians(), 0.0);
-        }
-        placed.push(Pose::from_isometry(&iso));
-        exact.push(pose);
-    }
+    let (frames, exact, off) =
+        four_frames_with_streaks_in_frame_1(&spec, &[[0.03, 0.045], [0.068, 0.075]]);
+    let mut placed = exact.clone();
+    placed[1] = off[1];
     let own = [true, false, true, true];
     let (centred, count) = centre_borrowed_by_sides(
         &spec,
@@ -267,10 +262,7 @@ fn a_frame_placed_between_its_neighbours_is_centred_by_its_sides() {
         &SlabConfig::default(),
     );
     assert_eq!(count, 1);
-    let miss = |pose: &Pose, exact: &Pose| {
-        let (got, want) = (centre_pixel(&spec, pose), centre_pixel(&spec, exact));
-        (got.0 - want.0).hypot(got.1 - want.1)
-    };
+    let miss = |pose: &Pose, exact: &Pose| centre_miss(&spec, pose, exact);
     assert!(miss(&placed[1], &exact[1]) > 1.0);
     assert!(
         miss(&centred[1], &exact[1]) < 0.3,
