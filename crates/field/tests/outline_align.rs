@@ -194,6 +194,14 @@ fn centre_miss(spec: &SensorSpec, pose: &Pose, exact: &Pose) -> f64 {
     (got.0 - want.0).hypot(got.1 - want.1)
 }
 
+/// Asserts that `before` put the screen's centre more than a pixel from where `exact` does
+/// and `after` brings it back to under 0.3 pixel.
+fn assert_brought_back(spec: &SensorSpec, before: &Pose, after: &Pose, exact: &Pose) {
+    assert!(centre_miss(spec, before, exact) > 1.0);
+    let miss = centre_miss(spec, after, exact);
+    assert!(miss < 0.3, "{miss}");
+}
+
 #[test]
 fn a_frame_whose_screen_a_bright_streak_cuts_is_centred_by_its_sides() {
     let spec = SensorSpec::nimbus_3d();
@@ -209,12 +217,7 @@ fn a_frame_whose_screen_a_bright_streak_cuts_is_centred_by_its_sides() {
     let miss = |pose: &Pose, exact: &Pose| centre_miss(&spec, pose, exact);
     // Tracked, the frame puts the screen's centre a pixel and a half off; its four sides
     // (the dark pixels either side of the streak) put it back.
-    assert!(miss(&tracked[1], &exact[1]) > 1.0);
-    assert!(
-        miss(&aligned[1], &exact[1]) < 0.3,
-        "{}",
-        miss(&aligned[1], &exact[1])
-    );
+    assert_brought_back(&spec, &tracked[1], &aligned[1], &exact[1]);
     for k in [0, 2, 3] {
         assert!(
             miss(&aligned[k], &exact[k]) < miss(&tracked[k], &exact[k]) / 3.0,
@@ -226,12 +229,7 @@ fn a_frame_whose_screen_a_bright_streak_cuts_is_centred_by_its_sides() {
     let (exact, tracked, aligned, report) =
         align_with_streaks_in_frame_1(&spec, &[[0.03, 0.045], [0.068, 0.075]]);
     assert_eq!((report.cut, report.by_sides), (1, 1), "{report:?}");
-    assert!(miss(&tracked[1], &exact[1]) > 1.0);
-    assert!(
-        miss(&aligned[1], &exact[1]) < 0.3,
-        "{}",
-        miss(&aligned[1], &exact[1])
-    );
+    assert_brought_back(&spec, &tracked[1], &aligned[1], &exact[1]);
     // Without the streak, that frame is aligned by its region like the others.
     let (_, _, _, report) = align_with_streaks_in_frame_1(&spec, &[]);
     assert_eq!(
@@ -262,13 +260,7 @@ fn a_frame_placed_between_its_neighbours_is_centred_by_its_sides() {
         &SlabConfig::default(),
     );
     assert_eq!(count, 1);
-    let miss = |pose: &Pose, exact: &Pose| centre_miss(&spec, pose, exact);
-    assert!(miss(&placed[1], &exact[1]) > 1.0);
-    assert!(
-        miss(&centred[1], &exact[1]) < 0.3,
-        "{}",
-        miss(&centred[1], &exact[1])
-    );
+    assert_brought_back(&spec, &placed[1], &centred[1], &exact[1]);
     // The frames placed from their own outline are the reference and keep their poses.
     for k in [0, 2, 3] {
         assert_eq!(centred[k], placed[k], "frame {k}");
