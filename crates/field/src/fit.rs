@@ -11,7 +11,7 @@ use crate::checkpoint::{CHECKPOINT_FORMAT, CheckpointMeta};
 use crate::device::training_device;
 use crate::error::{FieldError, Result};
 use crate::pose_init::initial_poses;
-use crate::pose_refine::{PoseRefineConfig, refined_poses};
+use crate::pose_refine::{HeldoutFit, PoseRefineConfig, refined_poses};
 use crate::pose_smooth::tracked_poses;
 use crate::scan::{FieldLayout, LayoutConfig, ScanData};
 use crate::screen_prompt::ScreenPrompt;
@@ -47,6 +47,9 @@ pub struct FitSettings {
     pub refine_poses: bool,
     /// Learning rate of the pose corrections (milliradians and millimetres per step).
     pub pose_lr: f64,
+    /// Steps of the held-out frames' pose fit with the field frozen (0: they keep their
+    /// poses as found).
+    pub heldout_pose_steps: usize,
     /// Whether the field carries the specular lobe shared by the panel.
     pub specular_lobe: bool,
     /// Steps between least-squares refits of the lobe ([`TrainConfig::lobe_refit_every`]).
@@ -69,6 +72,7 @@ impl FitSettings {
             prompt: None,
             refine_poses: true,
             pose_lr: PoseRefineConfig::default().learning_rate,
+            heldout_pose_steps: PoseRefineConfig::default().heldout_steps,
             specular_lobe: true,
             lobe_refit_every: 50,
         }
@@ -104,6 +108,7 @@ impl FitSettings {
             pose_refinement: self.refine_poses.then(|| PoseRefineConfig {
                 start: (self.iters / 4).min(PoseRefineConfig::default().start),
                 learning_rate: self.pose_lr,
+                heldout_steps: self.heldout_pose_steps,
                 ..PoseRefineConfig::default()
             }),
             ..TrainConfig::default()
@@ -129,6 +134,8 @@ pub struct Fitted {
     pub training_rays: usize,
     /// The poses as found (tracked, then aligned to the outline), before refinement.
     pub unrefined_poses: Vec<Pose>,
+    /// How the held-out frames' pose fits fared; empty without refinement.
+    pub heldout_fits: Vec<HeldoutFit>,
 }
 
 /// Fits a field to `bundle`. `on_step(step, loss)` is called after every optimiser step
@@ -171,10 +178,11 @@ pub fn fit(
     // The held-out frames' poses are fitted with the field frozen; every frame's rays then
     // follow its refined pose.
     let unrefined_poses = data.poses.clone();
-    let data = if settings.refine_poses {
-        data.with_poses(refined_poses(&trainer, &data, settings.seed))
+    let (data, heldout_fits) = if settings.refine_poses {
+        let refined = refined_poses(&trainer, &data, settings.seed);
+        (data.with_poses(refined.poses), refined.heldout)
     } else {
-        data
+        (data, Vec::new())
     };
     let meta = CheckpointMeta {
         format: CHECKPOINT_FORMAT.into(),
@@ -195,6 +203,7 @@ pub fn fit(
         seconds: start.elapsed().as_secs_f64(),
         training_rays: set.rays.len(),
         unrefined_poses,
+        heldout_fits,
     })
 }
 

@@ -188,13 +188,104 @@ pub fn fit_frozen(
     offsets.values(false)
 }
 
+/// Rays per chunk when a frame's loss is measured over all of its rays.
+const LOSS_CHUNK_RAYS: usize = 8192;
+
+/// Each row's mean data loss over its rays of `set` (ray `i` belongs to row `rows[i]`, of
+/// `offsets.len()`), with that row's correction `offsets[row]` applied, through `trainer`'s
+/// field. Samples sit at their bins' centres, so that two sets of corrections are compared
+/// on the same samples. A row with no rays has a loss of zero.
+pub fn row_losses(
+    trainer: &Trainer,
+    set: &TrainingSet,
+    rows: &[i64],
+    offsets: &[PoseOffset],
+) -> Vec<f64> {
+    let field = trainer.inference_field();
+    let device = field.lobe.val().device();
+    let (mut sum, mut count) = (vec![0f64; offsets.len()], vec![0usize; offsets.len()]);
+    let host = |t: Tensor<1>| t.into_data().try_to_vec::<f32>().unwrap_or_default();
+    let all: Vec<usize> = (0..set.rays.len().min(rows.len())).collect();
+    for chunk in all.chunks(LOSS_CHUNK_RAYS) {
+        let rays = set.rays.select(chunk);
+        let row_of = |i: usize| usize::try_from(rows[i]).ok().filter(|&r| r < offsets.len());
+        let (mut rotation, mut translation) = (
+            Vec::with_capacity(3 * chunk.len()),
+            Vec::with_capacity(3 * chunk.len()),
+        );
+        for &i in chunk {
+            let o = row_of(i).map_or([0.0; 6], |r| offsets[r]);
+            rotation.extend(o[..3].iter().map(|&v| v as f32));
+            translation.extend(o[3..].iter().map(|&v| v as f32));
+        }
+        let b = chunk.len();
+        let shift = RayShift {
+            rotation: Tensor::<2>::from_data(TensorData::new(rotation, [b, 3]), &device),
+            translation: Tensor::<2>::from_data(TensorData::new(translation, [b, 3]), &device),
+        };
+        let out = render_shifted(
+            &field,
+            &trainer.field_config,
+            &trainer.grid,
+            &trainer.sampling,
+            &rays,
+            Some(&shift),
+            None,
+            &device,
+        );
+        let (p1, p2) = (host(out.p1), host(out.p2));
+        for (k, &i) in chunk.iter().enumerate() {
+            let Some(r) = row_of(i) else {
+                continue;
+            };
+            let (y1, y2) = (f64::from(set.p1[i]), f64::from(set.p2[i]));
+            let e = (f64::from(p1[k]) - y1).powi(2) + (f64::from(p2[k]) - y2).powi(2);
+            sum[r] += trainer.loss_weight(y1, y2) * e;
+            count[r] += 1;
+        }
+    }
+    sum.iter()
+        .zip(&count)
+        .map(|(s, &c)| if c > 0 { s / c as f64 } else { 0.0 })
+        .collect()
+}
+
+/// How a held-out frame's fitted correction fared against its pose as found, measured by
+/// its own data loss over all of its rays ([`row_losses`]).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct HeldoutFit {
+    /// The frame.
+    pub frame: usize,
+    /// Its data loss at the pose as found.
+    pub loss_found: f64,
+    /// Its data loss at the fitted pose.
+    pub loss_fitted: f64,
+    /// Whether the fitted pose was kept: only where it lowers the loss.
+    pub kept: bool,
+}
+
+/// Every frame's refined pose, and how the held-out frames' fits fared.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RefinedPoses {
+    /// One pose per frame.
+    pub poses: Vec<Pose>,
+    /// One entry per held-out frame with rays; empty without refinement.
+    pub heldout: Vec<HeldoutFit>,
+}
+
 /// Every frame's refined pose: the training frames' from `trainer`'s corrections, the
 /// held-out frames' fitted to their own measurements with the field frozen
-/// ([`fit_frozen`]). Without refinement the poses are `data`'s.
-pub fn refined_poses(trainer: &Trainer, data: &ScanData, seed: u64) -> Vec<Pose> {
+/// ([`fit_frozen`]). A held-out frame keeps its pose as found unless the fitted one lowers
+/// its loss over all of its rays: a fit on a few dozen rays a step can drift along a
+/// direction the frame's measurement hardly constrains. Without refinement the poses are
+/// `data`'s.
+pub fn refined_poses(trainer: &Trainer, data: &ScanData, seed: u64) -> RefinedPoses {
     let (Some(offsets), Some(config)) = (trainer.pose_offsets(), trainer.config.pose_refinement)
     else {
-        return data.poses.clone();
+        return RefinedPoses {
+            poses: data.poses.clone(),
+            heldout: Vec::new(),
+        };
     };
     let mut poses: Vec<Pose> = data
         .poses
@@ -217,10 +308,23 @@ pub fn refined_poses(trainer: &Trainer, data: &ScanData, seed: u64) -> Vec<Pose>
         rows.extend(std::iter::repeat_n(row as i64, f.rays.len()));
     }
     let fitted = fit_frozen(trainer, &set, &rows, data.heldout.len(), &config, seed);
-    for (&k, o) in data.heldout.iter().zip(&fitted) {
-        if let Some(p) = poses.get_mut(k) {
+    let found = row_losses(trainer, &set, &rows, &vec![[0.0; 6]; data.heldout.len()]);
+    let after = row_losses(trainer, &set, &rows, &fitted);
+    let mut heldout = Vec::new();
+    for (row, (&k, o)) in data.heldout.iter().zip(&fitted).enumerate() {
+        if data.frames.get(k).is_none_or(|f| f.rays.is_empty()) {
+            continue;
+        }
+        let kept = after[row] < found[row];
+        if kept && let Some(p) = poses.get_mut(k) {
             *p = apply_offset(p, &data.slab, o);
         }
+        heldout.push(HeldoutFit {
+            frame: k,
+            loss_found: found[row],
+            loss_fitted: after[row],
+            kept,
+        });
     }
-    poses
+    RefinedPoses { poses, heldout }
 }

@@ -209,6 +209,14 @@ impl Trainer {
         }
     }
 
+    /// The data loss's weight of a ray measuring `y1`, `y2` (training units): 1 for plain
+    /// squared error, `1 / (|y|^2 + floor^2)` for relative error.
+    pub fn loss_weight(&self, y1: f64, y2: f64) -> f64 {
+        self.config
+            .relative_floor
+            .map_or(1.0, |f| 1.0 / (y1 * y1 + y2 * y2 + f * f))
+    }
+
     /// One optimiser step on a random batch of `set`; returns the batch's phase loss.
     pub fn step(&mut self, set: &TrainingSet) -> f32 {
         let start = std::time::Instant::now();
@@ -329,10 +337,7 @@ impl Trainer {
             let turns = shift.map(|sh| host(sh.rotation.reshape([3 * idx.len()])));
             for (k, &i) in idx.iter().enumerate() {
                 let (y1, y2) = (f64::from(set.p1[i]), f64::from(set.p2[i]));
-                let w = self
-                    .config
-                    .relative_floor
-                    .map_or(1.0, |f| 1.0 / (y1 * y1 + y2 * y2 + f * f));
+                let w = self.loss_weight(y1, y2);
                 let (g1, g2) = (f64::from(g1[k]), f64::from(g2[k]));
                 let gr = g1 * (y1 - f64::from(p1[k])) + g2 * (y2 - f64::from(p2[k]));
                 let gg = g1 * g1 + g2 * g2;

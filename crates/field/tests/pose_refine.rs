@@ -1,7 +1,8 @@
 //! Pose refinement: the renderer's gradients with respect to a ray shift agree with finite
 //! differences; a frame whose reported pose is off by millimetres and milliradians is brought
-//! back by fitting its correction with the field frozen; and training with refinement on
-//! pulls perturbed training frames back onto the field.
+//! back by fitting its correction with the field frozen, and each frame's loss over its rays
+//! says so; and training with refinement on pulls perturbed training frames back onto the
+//! field.
 //!
 //! The scene is an opaque plane at z = 0 with a sinusoidal reflectance pattern (period 3 cm),
 //! so that where a ray meets it is visible in its return.
@@ -10,7 +11,7 @@ use burn::prelude::*;
 use burn::tensor::TensorData;
 use nalgebra::{UnitQuaternion, Vector3};
 use nirf_field::model::{FieldConfig, SurfacePrior};
-use nirf_field::pose_refine::{PoseOffset, PoseRefineConfig, fit_frozen};
+use nirf_field::pose_refine::{PoseOffset, PoseRefineConfig, fit_frozen, row_losses};
 use nirf_field::render::{GridPlacement, RayShift, Sampling, render_shifted};
 use nirf_field::training::{TrainConfig, Trainer, TrainingSet};
 use nirf_tof::phasor::phase_from_distance;
@@ -275,6 +276,37 @@ fn a_frame_off_by_millimetres_is_brought_back_with_the_field_frozen() {
         "the fit leaves {:.2} mm of {:.2} mm",
         after * 1e3,
         before * 1e3
+    );
+    // Over all of their rays, each frame's loss is its own: the fitted pose lowers the
+    // perturbed frame's, and turning an exact frame (row 1) by 3 mrad raises its.
+    let mut both = probe.clone();
+    let (o2, dirs2) = view(-8.0, -6.0);
+    push_view(&mut both, o2, &dirs2, NONE, 1);
+    let mut rows2 = rows.clone();
+    rows2.resize(both.rays.len(), 1);
+    let found = row_losses(&t, &both, &rows2, &[[0.0; 6]; 2]);
+    let moved = row_losses(
+        &t,
+        &both,
+        &rows2,
+        &[fitted[0], [0.003, 0.0, 0.0, 0.0, 0.0, 0.0]],
+    );
+    eprintln!("row losses as found {found:?}, moved {moved:?}");
+    assert!(
+        moved[0] < 0.5 * found[0],
+        "the fitted pose lowers the perturbed frame's loss: {} -> {}",
+        found[0],
+        moved[0]
+    );
+    assert!(
+        found[1] < 0.5 * found[0],
+        "the exact frame fits better than the perturbed one: {found:?}"
+    );
+    assert!(
+        moved[1] > 2.0 * found[1],
+        "turning the exact frame raises its loss: {} -> {}",
+        found[1],
+        moved[1]
     );
 }
 

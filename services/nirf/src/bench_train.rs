@@ -117,7 +117,7 @@ pub fn run(args: BenchTrainArgs) -> anyhow::Result<()> {
         }
         train_s += clock.elapsed().as_secs_f64();
         let fit = Instant::now();
-        let scored = data.with_poses(refined_poses(&trainer, &data, 0));
+        let scored = data.with_poses(refined_poses(&trainer, &data, 0).poses);
         let fit_s = fit.elapsed().as_secs_f64();
         let field = trainer.inference_field();
         let score = Instant::now();

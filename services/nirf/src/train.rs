@@ -62,6 +62,10 @@ pub struct TrainArgs {
     /// Learning rate of the pose corrections, milliradians and millimetres per step.
     #[arg(long, default_value_t = PoseRefineConfig::default().learning_rate)]
     pose_lr: f64,
+    /// Steps of the held-out frames' pose fit, with the field frozen (0: they keep their
+    /// poses as found).
+    #[arg(long, default_value_t = PoseRefineConfig::default().heldout_steps)]
+    heldout_pose_steps: usize,
     /// Leave out the specular lobe shared by the panel (reflectance from the MLPs alone).
     #[arg(long)]
     no_lobe: bool,
@@ -114,6 +118,10 @@ struct TrainReport {
     /// translation (millimetres); null without refinement.
     pose_correction_median_mrad: Option<f64>,
     pose_correction_median_mm: Option<f64>,
+    /// Each held-out frame's pose fit: its loss at the pose as found and at the fitted pose,
+    /// and whether the fitted pose was kept (only where it is lower); empty without
+    /// refinement.
+    heldout_pose_fits: Vec<nirf_field::pose_refine::HeldoutFit>,
     checkpoint: String,
 }
 
@@ -162,6 +170,7 @@ pub fn run_train(args: TrainArgs) -> anyhow::Result<()> {
         seconds: train_seconds,
         training_rays,
         unrefined_poses,
+        heldout_fits,
     } = fit(
         &bundle,
         &FitSettings {
@@ -178,6 +187,7 @@ pub fn run_train(args: TrainArgs) -> anyhow::Result<()> {
                 prompt: args.prompt.prompt(bundle.len())?,
                 refine_poses: !args.no_pose_refinement,
                 pose_lr: args.pose_lr,
+                heldout_pose_steps: args.heldout_pose_steps,
                 specular_lobe: !args.no_lobe,
                 lobe_refit_every: args.lobe_refit_every,
             },
@@ -254,6 +264,7 @@ pub fn run_train(args: TrainArgs) -> anyhow::Result<()> {
         pose_init: data.pose_init.clone(),
         pose_correction_median_mrad: corrections.map(|c| c.0),
         pose_correction_median_mm: corrections.map(|c| c.1),
+        heldout_pose_fits: heldout_fits,
         checkpoint: args.out.display().to_string(),
     };
     if args.json {
