@@ -19,7 +19,7 @@ use nirf_tof::Pose;
 use nirf_tof::seeded_rng::SeededRng;
 use serde::{Deserialize, Serialize};
 
-use crate::render::{RayBatch, RayShift, render_shifted};
+use crate::render::{RayBatch, RayShift};
 use crate::scan::ScanData;
 use crate::slab::ScreenSlab;
 use crate::training::{Trainer, TrainingSet};
@@ -168,16 +168,7 @@ pub fn fit_frozen(
         let rays: RayBatch = set.rays.select(&idx);
         let batch_rows: Vec<i64> = idx.iter().map(|&i| rows[i]).collect();
         let shift = offsets.shift(&batch_rows, false, &device);
-        let out = render_shifted(
-            &field,
-            &trainer.field_config,
-            &trainer.grid,
-            &trainer.sampling,
-            &rays,
-            Some(&shift),
-            Some(&mut rng),
-            &device,
-        );
+        let out = trainer.render_through(&field, &rays, Some(&shift), Some(&mut rng), &device);
         let y1: Vec<f32> = idx.iter().map(|&i| set.p1[i]).collect();
         let y2: Vec<f32> = idx.iter().map(|&i| set.p2[i]).collect();
         let loss = trainer.data_loss(out.p1, out.p2, y1, y2);
@@ -223,16 +214,7 @@ pub fn row_losses(
             rotation: Tensor::<2>::from_data(TensorData::new(rotation, [b, 3]), &device),
             translation: Tensor::<2>::from_data(TensorData::new(translation, [b, 3]), &device),
         };
-        let out = render_shifted(
-            &field,
-            &trainer.field_config,
-            &trainer.grid,
-            &trainer.sampling,
-            &rays,
-            Some(&shift),
-            None,
-            &device,
-        );
+        let out = trainer.render_through(&field, &rays, Some(&shift), None, &device);
         let (p1, p2) = (host(out.p1), host(out.p2));
         for (k, &i) in chunk.iter().enumerate() {
             let Some(r) = row_of(i) else {

@@ -9,7 +9,9 @@ use serde::{Deserialize, Serialize};
 
 use crate::model::{FieldConfig, NirfField};
 use crate::pose_refine::{PoseOffset, PoseOffsets, PoseRefineConfig};
-use crate::render::{GridPlacement, RayBatch, Sampling, render_shifted, turned};
+use crate::render::{
+    GridPlacement, RayBatch, RayShift, RenderedRays, Sampling, render_shifted, turned,
+};
 
 /// Rays with their measured phase outputs, in training units.
 #[derive(Debug, Clone, Default, PartialEq)]
@@ -209,6 +211,29 @@ impl Trainer {
         }
     }
 
+    /// Renders `rays` moved by `shift` through `field` (this trainer's field, or a copy of
+    /// it without autodiff or gradients) with this trainer's layout and sampling
+    /// ([`render_shifted`]).
+    pub fn render_through(
+        &self,
+        field: &NirfField,
+        rays: &RayBatch,
+        shift: Option<&RayShift>,
+        jitter: Option<&mut SeededRng>,
+        device: &Device,
+    ) -> RenderedRays {
+        render_shifted(
+            field,
+            &self.field_config,
+            &self.grid,
+            &self.sampling,
+            rays,
+            shift,
+            jitter,
+            device,
+        )
+    }
+
     /// The data loss's weight of a ray measuring `y1`, `y2` (training units): 1 for plain
     /// squared error, `1 / (|y|^2 + floor^2)` for relative error.
     pub fn loss_weight(&self, y1: f64, y2: f64) -> f64 {
@@ -321,16 +346,7 @@ impl Trainer {
                 (Some(o), true) => Some(o.shift(&rays.frame, true, &device)),
                 _ => None,
             };
-            let out = render_shifted(
-                &field,
-                &self.field_config,
-                &self.grid,
-                &self.sampling,
-                &rays,
-                shift.as_ref(),
-                None,
-                &device,
-            );
+            let out = self.render_through(&field, &rays, shift.as_ref(), None, &device);
             let [g1, g2] = out.lobe_gain?;
             let (p1, p2, g1, g2) = (host(out.p1), host(out.p2), host(g1), host(g2));
             // The directions the lobe was looked up at: shifted where refinement runs.
