@@ -12,6 +12,7 @@ use crate::device::training_device;
 use crate::error::{FieldError, Result};
 use crate::pose_init::initial_poses;
 use crate::pose_refine::{HeldoutFit, PoseRefineConfig, refined_poses};
+use crate::pose_register::RegisterConfig;
 use crate::pose_smooth::tracked_poses;
 use crate::scan::{FieldLayout, LayoutConfig, ScanData};
 use crate::screen_prompt::ScreenPrompt;
@@ -50,6 +51,9 @@ pub struct FitSettings {
     /// Steps of the held-out frames' pose fit with the field frozen (0: they keep their
     /// poses as found).
     pub heldout_pose_steps: usize,
+    /// How the held-out frames are registered against the field after their fit
+    /// ([`crate::pose_register`]; no iterations: not at all).
+    pub heldout_registration: RegisterConfig,
     /// Whether the field carries the specular lobe shared by the panel.
     pub specular_lobe: bool,
     /// Steps between least-squares refits of the lobe ([`TrainConfig::lobe_refit_every`]).
@@ -73,6 +77,7 @@ impl FitSettings {
             refine_poses: true,
             pose_lr: PoseRefineConfig::default().learning_rate,
             heldout_pose_steps: PoseRefineConfig::default().heldout_steps,
+            heldout_registration: RegisterConfig::default(),
             specular_lobe: true,
             lobe_refit_every: 50,
         }
@@ -109,6 +114,7 @@ impl FitSettings {
                 start: (self.iters / 4).min(PoseRefineConfig::default().start),
                 learning_rate: self.pose_lr,
                 heldout_steps: self.heldout_pose_steps,
+                heldout_registration: self.heldout_registration,
                 ..PoseRefineConfig::default()
             }),
             ..TrainConfig::default()
@@ -136,6 +142,9 @@ pub struct Fitted {
     pub unrefined_poses: Vec<Pose>,
     /// How the held-out frames' pose fits fared; empty without refinement.
     pub heldout_fits: Vec<HeldoutFit>,
+    /// Time spent placing the held-out frames after training (their fit, registration and
+    /// loss checks), seconds, within [`Self::seconds`].
+    pub heldout_pose_seconds: f64,
 }
 
 /// Fits a field to `bundle`. `on_step(step, loss)` is called after every optimiser step
@@ -178,6 +187,7 @@ pub fn fit(
     // The held-out frames' poses are fitted with the field frozen; every frame's rays then
     // follow its refined pose.
     let unrefined_poses = data.poses.clone();
+    let posed = Instant::now();
     let (data, heldout_fits) = if settings.refine_poses {
         let refined = refined_poses(&trainer, &data, settings.seed);
         (data.with_poses(refined.poses), refined.heldout)
@@ -204,6 +214,7 @@ pub fn fit(
         training_rays: set.rays.len(),
         unrefined_poses,
         heldout_fits,
+        heldout_pose_seconds: posed.elapsed().as_secs_f64(),
     })
 }
 

@@ -1,6 +1,6 @@
 //! Pose refinement (paper, end of section 4.4): a small se(3) correction per frame, trained
 //! with the field through the renderer, and fitted afterwards for frames the field never saw
-//! (the held-out frames) with the field frozen.
+//! (the held-out frames) with the field frozen, then registered ([`crate::pose_register`]).
 //!
 //! A correction is a rotation vector about the sensor's centre and a translation, both in the
 //! slab's local frame (`crate::render::RayShift`). Its parameters are in milliradians and
@@ -19,6 +19,10 @@ use nirf_tof::Pose;
 use nirf_tof::seeded_rng::SeededRng;
 use serde::{Deserialize, Serialize};
 
+use crate::pose_register::{
+    RegisterConfig, mean_row_losses, per_ray, ray_rows, register_frozen, registration_set,
+    render_offsets,
+};
 use crate::render::{RayBatch, RayShift};
 use crate::scan::ScanData;
 use crate::slab::ScreenSlab;
@@ -43,6 +47,9 @@ pub struct PoseRefineConfig {
     pub heldout_learning_rate: f64,
     /// Rays per step of the held-out frames' fit.
     pub heldout_batch_rays: usize,
+    /// How the held-out frames are registered against the frozen field after their fit
+    /// ([`crate::pose_register`]; no iterations: not at all).
+    pub heldout_registration: RegisterConfig,
 }
 
 impl Default for PoseRefineConfig {
@@ -53,6 +60,7 @@ impl Default for PoseRefineConfig {
             heldout_steps: 60,
             heldout_learning_rate: 0.15,
             heldout_batch_rays: 768,
+            heldout_registration: RegisterConfig::default(),
         }
     }
 }
@@ -179,9 +187,6 @@ pub fn fit_frozen(
     offsets.values(false)
 }
 
-/// Rays per chunk when a frame's loss is measured over all of its rays.
-const LOSS_CHUNK_RAYS: usize = 8192;
-
 /// Each row's mean data loss over its rays of `set` (ray `i` belongs to row `rows[i]`, of
 /// `offsets.len()`), with that row's correction `offsets[row]` applied, through `trainer`'s
 /// field. Samples sit at their bins' centres, so that two sets of corrections are compared
@@ -192,44 +197,10 @@ pub fn row_losses(
     rows: &[i64],
     offsets: &[PoseOffset],
 ) -> Vec<f64> {
+    let row_of = ray_rows(set, rows, offsets.len());
     let field = trainer.inference_field();
-    let device = field.lobe.val().device();
-    let (mut sum, mut count) = (vec![0f64; offsets.len()], vec![0usize; offsets.len()]);
-    let host = |t: Tensor<1>| t.into_data().try_to_vec::<f32>().unwrap_or_default();
-    let all: Vec<usize> = (0..set.rays.len().min(rows.len())).collect();
-    for chunk in all.chunks(LOSS_CHUNK_RAYS) {
-        let rays = set.rays.select(chunk);
-        let row_of = |i: usize| usize::try_from(rows[i]).ok().filter(|&r| r < offsets.len());
-        let (mut rotation, mut translation) = (
-            Vec::with_capacity(3 * chunk.len()),
-            Vec::with_capacity(3 * chunk.len()),
-        );
-        for &i in chunk {
-            let o = row_of(i).map_or([0.0; 6], |r| offsets[r]);
-            rotation.extend(o[..3].iter().map(|&v| v as f32));
-            translation.extend(o[3..].iter().map(|&v| v as f32));
-        }
-        let b = chunk.len();
-        let shift = RayShift {
-            rotation: Tensor::<2>::from_data(TensorData::new(rotation, [b, 3]), &device),
-            translation: Tensor::<2>::from_data(TensorData::new(translation, [b, 3]), &device),
-        };
-        let out = trainer.render_through(&field, &rays, Some(&shift), None, &device);
-        let (p1, p2) = (host(out.p1), host(out.p2));
-        for (k, &i) in chunk.iter().enumerate() {
-            let Some(r) = row_of(i) else {
-                continue;
-            };
-            let (y1, y2) = (f64::from(set.p1[i]), f64::from(set.p2[i]));
-            let e = (f64::from(p1[k]) - y1).powi(2) + (f64::from(p2[k]) - y2).powi(2);
-            sum[r] += trainer.loss_weight(y1, y2) * e;
-            count[r] += 1;
-        }
-    }
-    sum.iter()
-        .zip(&count)
-        .map(|(s, &c)| if c > 0 { s / c as f64 } else { 0.0 })
-        .collect()
+    let (p1, p2) = render_offsets(trainer, &field, &set.rays, &per_ray(&row_of, offsets));
+    mean_row_losses(trainer, set, &row_of, &p1, &p2, offsets.len())
 }
 
 /// How a held-out frame's fitted correction fared against its pose as found, measured by
@@ -257,9 +228,11 @@ pub struct RefinedPoses {
 
 /// Every frame's refined pose: the training frames' from `trainer`'s corrections, the
 /// held-out frames' fitted to their own measurements with the field frozen
-/// ([`fit_frozen`]). A held-out frame keeps its pose as found unless the fitted one lowers
-/// its loss over all of its rays: a fit on a few dozen rays a step can drift along a
-/// direction the frame's measurement hardly constrains. Without refinement the poses are
+/// ([`fit_frozen`]), then registered from there by Gauss-Newton on their most informative
+/// rays ([`crate::pose_register`], unless its iterations are 0). A held-out frame keeps its
+/// pose as found unless the fitted one lowers its loss over all of its rays: a fit on a few
+/// dozen rays a step, or on a frame's few hundred sharpest, can drift along a direction the
+/// rest of the frame's measurement says is wrong. Without refinement the poses are
 /// `data`'s.
 pub fn refined_poses(trainer: &Trainer, data: &ScanData, seed: u64) -> RefinedPoses {
     let (Some(offsets), Some(config)) = (trainer.pose_offsets(), trainer.config.pose_refinement)
@@ -289,7 +262,24 @@ pub fn refined_poses(trainer: &Trainer, data: &ScanData, seed: u64) -> RefinedPo
         set.p2.extend(f.p2.iter().map(|v| v / data.amplitude_ref));
         rows.extend(std::iter::repeat_n(row as i64, f.rays.len()));
     }
-    let fitted = fit_frozen(trainer, &set, &rows, data.heldout.len(), &config, seed);
+    let mut fitted = fit_frozen(trainer, &set, &rows, data.heldout.len(), &config, seed);
+    if config.heldout_registration.iterations > 0 {
+        let floor = trainer.config.relative_floor.unwrap_or(0.0);
+        let (chosen, chosen_rows) = registration_set(
+            data,
+            &data.heldout,
+            floor,
+            config.heldout_registration.rays_per_frame,
+        );
+        fitted = register_frozen(
+            trainer,
+            &chosen,
+            &chosen_rows,
+            &fitted,
+            &config.heldout_registration,
+        )
+        .offsets;
+    }
     let found = row_losses(trainer, &set, &rows, &vec![[0.0; 6]; data.heldout.len()]);
     let after = row_losses(trainer, &set, &rows, &fitted);
     let mut heldout = Vec::new();

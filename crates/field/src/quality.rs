@@ -1,6 +1,8 @@
 //! How well a field predicts what it was not trained on: rendered phase outputs of the
 //! held-out frames against the simulator's noise-free outputs, next to the error of the noisy
 //! measurement itself (the field should predict the truth better than one measurement does).
+//! The same score over training frames tells how well the field fits what it was trained on,
+//! and the per-frame scores say which frames carry the error.
 
 use std::path::Path;
 
@@ -47,7 +49,9 @@ pub fn render_counts(
     (p1, p2)
 }
 
-/// Relative errors on the held-out frames' screen pixels.
+/// Relative errors on the scored frames' screen pixels: the held-out frames for
+/// [`evaluate`], any chosen frames for [`evaluate_frames`] (the `heldout_` fields then hold
+/// those frames' scores).
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct Quality {
     /// Held-out frames scored.
@@ -67,6 +71,24 @@ pub struct Quality {
     pub heldout_rel_error_bright: f64,
     /// Share of scored pixels that are bright.
     pub bright_share: f64,
+    /// Every scored frame's own errors, in the order scored.
+    pub per_frame: Vec<FrameQuality>,
+}
+
+/// One frame's relative errors.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct FrameQuality {
+    /// The frame's index in the bundle.
+    pub frame: usize,
+    /// Screen pixels scored in it.
+    pub pixels: usize,
+    /// `|rendered - truth| / |truth|` over its pixels.
+    pub rel_error: f64,
+    /// `|measured - truth| / |truth|` over its pixels (none without a noise-free truth).
+    pub measurement_rel_error: Option<f64>,
+    /// Its share of the squared error summed over every scored frame (the shares add up to
+    /// one).
+    pub error_share: f64,
 }
 
 /// Scores the field on the held-out frames; `noise_free` is the folder of noise-free outputs.
@@ -77,14 +99,49 @@ pub fn evaluate(
     noise_free: Option<&Path>,
     device: &Device,
 ) -> Result<Quality> {
+    evaluate_frames(field, layout, data, &data.heldout, noise_free, device)
+}
+
+/// The training frames scored beside the held-out ones: the one just before each held-out
+/// frame (its neighbour in the sweep, trained on), so that the two scores compare frames seen
+/// from nearly the same place.
+pub fn training_neighbours(data: &ScanData) -> Vec<usize> {
+    data.heldout
+        .iter()
+        .filter_map(|&k| {
+            (0..k)
+                .rev()
+                .find(|j| !data.heldout.contains(j) && !data.frames[*j].rays.is_empty())
+        })
+        .collect()
+}
+
+/// Scores the field on `frames` (indices into the bundle), as [`evaluate`] does on the
+/// held-out ones. An index past the scan is an error.
+pub fn evaluate_frames(
+    field: &NirfField,
+    layout: &FieldLayout,
+    data: &ScanData,
+    frames: &[usize],
+    noise_free: Option<&Path>,
+    device: &Device,
+) -> Result<Quality> {
     let (mut err, mut meas, mut norm, mut pixels) = (0.0f64, 0.0f64, 0.0f64, 0usize);
     // (error, norm) over plain and bright pixels, split once the median is known.
     let mut scored: Vec<(f64, f64)> = Vec::new();
-    for &k in &data.heldout {
-        let f = &data.frames[k];
+    // (frame, pixels, error, measurement error, norm) per frame.
+    let mut per_frame: Vec<(usize, usize, f64, f64, f64)> = Vec::new();
+    for &k in frames {
+        let f = data.frames.get(k).ok_or_else(|| {
+            FieldError::Data(format!(
+                "frame {k} to score: the scan has {} frames",
+                data.frames.len()
+            ))
+        })?;
         if f.rays.is_empty() {
             continue;
         }
+        let (err0, meas0, norm0) = (err, meas, norm);
         let (r1, r2) = render_counts(field, layout, &f.rays, data.amplitude_ref, device);
         let truth: Option<Vec<f32>> = match noise_free {
             Some(dir) => {
@@ -113,11 +170,12 @@ pub fn evaluate(
             norm += t1 * t1 + t2 * t2;
             pixels += 1;
         }
+        per_frame.push((k, f.pixels.len(), err - err0, meas - meas0, norm - norm0));
     }
     if pixels == 0 || norm <= 0.0 {
-        return Err(FieldError::Data(
-            "no held-out screen pixels to score".into(),
-        ));
+        return Err(FieldError::Data(format!(
+            "no screen pixels to score in frames {frames:?}"
+        )));
     }
     let mut sizes: Vec<f64> = scored.iter().map(|s| s.1).collect();
     sizes.sort_by(f64::total_cmp);
@@ -134,7 +192,18 @@ pub fn evaluate(
         heldout_rel_error_bright: split(true),
         bright_share: scored.iter().filter(|s| s.1 > bright_norm).count() as f64
             / scored.len() as f64,
-        frames: data.heldout.len(),
+        frames: per_frame.len(),
+        per_frame: per_frame
+            .iter()
+            .map(|&(frame, px, e, m, n)| FrameQuality {
+                frame,
+                pixels: px,
+                rel_error: if n > 0.0 { (e / n).sqrt() } else { 0.0 },
+                measurement_rel_error: noise_free
+                    .map(|_| if n > 0.0 { (m / n).sqrt() } else { 0.0 }),
+                error_share: if err > 0.0 { e / err } else { 0.0 },
+            })
+            .collect(),
         pixels,
         heldout_rel_error: (err / norm).sqrt(),
         measurement_rel_error: noise_free.map(|_| (meas / norm).sqrt()),

@@ -2,7 +2,8 @@
 //! differences; a frame whose reported pose is off by millimetres and milliradians is brought
 //! back by fitting its correction with the field frozen, and each frame's loss over its rays
 //! says so; and training with refinement on pulls perturbed training frames back onto the
-//! field.
+//! field; Gauss-Newton registration against the frozen field places such a frame to a small
+//! fraction of the error and leaves an exact frame where it is.
 //!
 //! The scene is an opaque plane at z = 0 with a sinusoidal reflectance pattern (period 3 cm),
 //! so that where a ray meets it is visible in its return.
@@ -12,6 +13,7 @@ use burn::tensor::TensorData;
 use nalgebra::{UnitQuaternion, Vector3};
 use nirf_field::model::{FieldConfig, SurfacePrior};
 use nirf_field::pose_refine::{PoseOffset, PoseRefineConfig, fit_frozen, row_losses};
+use nirf_field::pose_register::{RegisterConfig, register_frozen};
 use nirf_field::render::{GridPlacement, RayShift, Sampling, render_shifted};
 use nirf_field::training::{TrainConfig, Trainer, TrainingSet};
 use nirf_tof::phasor::phase_from_distance;
@@ -238,8 +240,8 @@ fn shift_gradients_match_finite_differences() {
     );
 }
 
-#[test]
-fn a_frame_off_by_millimetres_is_brought_back_with_the_field_frozen() {
+/// A field trained for 400 steps on the training views with their exact poses.
+fn trained_on_exact_views() -> Trainer {
     let views = training_views();
     let mut set = TrainingSet::default();
     for (k, (az, el)) in views.iter().enumerate() {
@@ -250,15 +252,71 @@ fn a_frame_off_by_millimetres_is_brought_back_with_the_field_frozen() {
     for _ in 0..400 {
         t.step(&set);
     }
-    // A view between the training views, reported 2.5 mm and 4.5 mrad off.
+    t
+}
+
+/// A view between the training views, reported 2.5 mm and 4.5 mrad off: its sensor, its
+/// true rays, the perturbation and its rays as reported. Its rays borrow a trained time
+/// code, as held-out frames do.
+fn perturbed_view() -> (Vector3<f64>, Vec<Vector3<f64>>, Perturbation, TrainingSet) {
     let (o, dirs) = view(22.0, 6.0);
     let p = Perturbation {
         dw: Vector3::new(0.003, -0.003, 0.0015),
         dt: Vector3::new(0.0015, -0.001, 0.0015),
     };
     let mut probe = TrainingSet::default();
-    // Its rays borrow a trained time code, as held-out frames do.
     push_view(&mut probe, o, &dirs, p, 2);
+    (o, dirs, p, probe)
+}
+
+#[test]
+fn a_frame_off_by_millimetres_is_registered_by_gauss_newton() {
+    let t = trained_on_exact_views();
+    let (o, dirs, p, probe) = perturbed_view();
+    let rows = vec![0i64; probe.rays.len()];
+    let reg = register_frozen(&t, &probe, &rows, &[[0.0; 6]], &RegisterConfig::default());
+    let before = plane_error(o, &dirs, p, &[0.0; 6]);
+    let after = plane_error(o, &dirs, p, &reg.offsets[0]);
+    eprintln!(
+        "registered: plane error {:.3} mm -> {:.3} mm, loss {:?} -> {:?}, {:?}",
+        before * 1e3,
+        after * 1e3,
+        reg.loss_before,
+        reg.loss_after,
+        reg.offsets[0]
+    );
+    assert!(
+        after < 0.1 * before,
+        "registration leaves {:.3} mm of {:.3} mm",
+        after * 1e3,
+        before * 1e3
+    );
+    assert!(
+        reg.loss_after[0] < 0.2 * reg.loss_before[0],
+        "{:?} -> {:?}",
+        reg.loss_before,
+        reg.loss_after
+    );
+    // An exact frame stays where it is: its loss never rises, and it moves by a small
+    // fraction of the perturbation.
+    let (o2, dirs2) = view(-8.0, -6.0);
+    let mut exact = TrainingSet::default();
+    push_view(&mut exact, o2, &dirs2, NONE, 1);
+    let rows2 = vec![0i64; exact.rays.len()];
+    let still = register_frozen(&t, &exact, &rows2, &[[0.0; 6]], &RegisterConfig::default());
+    let drift = plane_error(o2, &dirs2, NONE, &still.offsets[0]);
+    assert!(still.loss_after[0] <= still.loss_before[0], "{still:?}");
+    assert!(
+        drift < 0.1 * before,
+        "an exact frame drifts {:.3} mm",
+        drift * 1e3
+    );
+}
+
+#[test]
+fn a_frame_off_by_millimetres_is_brought_back_with_the_field_frozen() {
+    let t = trained_on_exact_views();
+    let (o, dirs, p, probe) = perturbed_view();
     let rows = vec![0i64; probe.rays.len()];
     let config = PoseRefineConfig::default();
     let fitted = fit_frozen(&t, &probe, &rows, 1, &config, 9);

@@ -4,7 +4,7 @@
 use burn::prelude::*;
 use nirf_field::checkpoint::{self, CHECKPOINT_FORMAT, CheckpointMeta};
 use nirf_field::pose_init::initial_poses;
-use nirf_field::quality::{evaluate, render_counts};
+use nirf_field::quality::{evaluate, evaluate_frames, render_counts, training_neighbours};
 use nirf_field::scan::{FieldLayout, LayoutConfig, ScanData};
 use nirf_field::slab::SlabConfig;
 use nirf_field::training::{TrainConfig, Trainer};
@@ -116,6 +116,66 @@ fn a_short_training_on_a_simulated_scan_is_scored_and_checkpointed() {
         "{q:?}"
     );
     assert!(q.bright_share > 0.0 && q.bright_share < 0.5, "{q:?}");
+    // Per frame: one entry per held-out frame, pixels adding up, shares adding up to one,
+    // and the total a weighted mean of the frames' squared errors.
+    assert_eq!(
+        q.per_frame.iter().map(|f| f.frame).collect::<Vec<_>>(),
+        t.data.heldout
+    );
+    assert_eq!(
+        q.per_frame.iter().map(|f| f.pixels).sum::<usize>(),
+        q.pixels
+    );
+    let shares: f64 = q.per_frame.iter().map(|f| f.error_share).sum();
+    assert!((shares - 1.0).abs() < 1e-9, "shares add up to {shares}");
+    let sq = |f: &nirf_field::quality::FrameQuality| f.rel_error * f.rel_error;
+    let (lo, hi) = q.per_frame.iter().fold((f64::MAX, 0.0f64), |(lo, hi), f| {
+        (lo.min(sq(f)), hi.max(sq(f)))
+    });
+    let total = q.heldout_rel_error * q.heldout_rel_error;
+    assert!(lo <= total + 1e-12 && total <= hi + 1e-12, "{q:?}");
+    assert!(
+        q.per_frame
+            .iter()
+            .all(|f| f.measurement_rel_error.is_some_and(|m| m > 0.0)),
+        "{q:?}"
+    );
+    // The training frames beside the held-out ones are scored the same way, and training
+    // brings them closer to the truth than the field it started from.
+    let neighbours = training_neighbours(&t.data);
+    assert_eq!(
+        neighbours,
+        t.data.heldout.iter().map(|k| k - 1).collect::<Vec<_>>()
+    );
+    let score = |field: &nirf_field::NirfField, frames: &[usize]| {
+        evaluate_frames(
+            field,
+            &t.layout,
+            &t.data,
+            frames,
+            Some(&t.noise_free),
+            &device,
+        )
+        .expect("frames scored")
+    };
+    let fit = score(&field, &neighbours);
+    eprintln!("training frames: {fit:?}");
+    assert_eq!(fit.frames, neighbours.len());
+    let fit_before = score(&t.untrained, &neighbours);
+    assert!(
+        fit.heldout_rel_error_plain < 0.6 * fit_before.heldout_rel_error_plain,
+        "training frames' plain panel: {} after, {} before",
+        fit.heldout_rel_error_plain,
+        fit_before.heldout_rel_error_plain
+    );
+    // Scoring the held-out frames by name gives the held-out score; a frame past the scan
+    // is named in the error.
+    let again = score(&field, &t.data.heldout);
+    assert_eq!(again, q);
+    let past = t.data.frames.len() + 3;
+    let err = evaluate_frames(&field, &t.layout, &t.data, &[past], None, &device)
+        .expect_err("a frame past the scan");
+    assert!(err.to_string().contains(&format!("frame {past}")), "{err}");
     // Training must bring the held-out frames clearly closer to the truth than the field it
     // started from: on the plain panel, which the balanced loss fits (and where a camera's
     // return sits), by a large factor, and overall. The quality targets are measured by

@@ -8,7 +8,10 @@ use nirf_field::checkpoint;
 use nirf_field::device::inference_device;
 pub use nirf_field::fit::Fitted;
 use nirf_field::pose_refine::PoseRefineConfig;
-use nirf_field::quality::{evaluate, render_counts};
+use nirf_field::pose_register::RegisterConfig;
+use nirf_field::quality::{
+    FrameQuality, evaluate, evaluate_frames, render_counts, training_neighbours,
+};
 use nirf_field::render::RayBatch;
 use nirf_field::scan::{LayoutConfig, ScanData};
 use nirf_tof::preview::amplitude_preview;
@@ -66,6 +69,13 @@ pub struct TrainArgs {
     /// poses as found).
     #[arg(long, default_value_t = PoseRefineConfig::default().heldout_steps)]
     heldout_pose_steps: usize,
+    /// Gauss-Newton iterations of the held-out frames' registration against the field
+    /// after their fit (each renders their rays seven times; 0: no registration).
+    #[arg(long, default_value_t = RegisterConfig::default().iterations)]
+    heldout_register_iters: usize,
+    /// Rays per held-out frame of that registration (the frame's most informative).
+    #[arg(long, default_value_t = RegisterConfig::default().rays_per_frame)]
+    heldout_register_rays: usize,
     /// Leave out the specular lobe shared by the panel (reflectance from the MLPs alone).
     #[arg(long)]
     no_lobe: bool,
@@ -98,6 +108,15 @@ struct TrainReport {
     heldout_rel_error_plain: f64,
     heldout_rel_error_bright: f64,
     bright_share: f64,
+    /// Each held-out frame's own error and its share of the total.
+    heldout_per_frame: Vec<FrameQuality>,
+    /// The same score over the training frame just before each held-out frame: how well the
+    /// field fits what it was trained on, next to how well it predicts what it was not.
+    training_rel_error: f64,
+    /// One measurement's error over those training frames.
+    training_measurement_rel_error: Option<f64>,
+    /// Each of those training frames' own error.
+    training_per_frame: Vec<FrameQuality>,
     pose_error_mm: Option<f64>,
     pose_error_deg: Option<f64>,
     /// How consistently the poses place the screen: the median distance, pixels, of each
@@ -122,6 +141,9 @@ struct TrainReport {
     /// and whether the fitted pose was kept (only where it is lower); empty without
     /// refinement.
     heldout_pose_fits: Vec<nirf_field::pose_refine::HeldoutFit>,
+    /// Of `seconds`, the time spent placing the held-out frames after training (their fit,
+    /// registration and loss checks).
+    heldout_pose_seconds: f64,
     checkpoint: String,
 }
 
@@ -171,6 +193,7 @@ pub fn run_train(args: TrainArgs) -> anyhow::Result<()> {
         training_rays,
         unrefined_poses,
         heldout_fits,
+        heldout_pose_seconds,
     } = fit(
         &bundle,
         &FitSettings {
@@ -188,6 +211,11 @@ pub fn run_train(args: TrainArgs) -> anyhow::Result<()> {
                 refine_poses: !args.no_pose_refinement,
                 pose_lr: args.pose_lr,
                 heldout_pose_steps: args.heldout_pose_steps,
+                heldout_registration: RegisterConfig {
+                    rays_per_frame: args.heldout_register_rays,
+                    iterations: args.heldout_register_iters,
+                    ..RegisterConfig::default()
+                },
                 specular_lobe: !args.no_lobe,
                 lobe_refit_every: args.lobe_refit_every,
             },
@@ -213,6 +241,15 @@ pub fn run_train(args: TrainArgs) -> anyhow::Result<()> {
         .map(|nf| truth_path.parent().unwrap_or(Path::new("")).join(nf));
     let quality = evaluate(&field, &layout, &data, noise_free.as_deref(), &inference)
         .context("scoring the held-out frames")?;
+    let fit_quality = evaluate_frames(
+        &field,
+        &layout,
+        &data,
+        &training_neighbours(&data),
+        noise_free.as_deref(),
+        &inference,
+    )
+    .context("scoring the training frames beside the held-out ones")?;
     // Poses found from the data live in the screen's frame (centred on the dark outline, x
     // along it, z away from the sensor), which is the simulator's world frame too: they
     // are compared as they are.
@@ -255,6 +292,10 @@ pub fn run_train(args: TrainArgs) -> anyhow::Result<()> {
         heldout_rel_error_plain: quality.heldout_rel_error_plain,
         heldout_rel_error_bright: quality.heldout_rel_error_bright,
         bright_share: quality.bright_share,
+        heldout_per_frame: quality.per_frame,
+        training_rel_error: fit_quality.heldout_rel_error,
+        training_measurement_rel_error: fit_quality.measurement_rel_error,
+        training_per_frame: fit_quality.per_frame,
         pose_error_mm: pose_error.map(|p| p.0),
         pose_error_deg: pose_error.map(|p| p.1),
         screen_reprojection_spread_px: spread,
@@ -265,6 +306,7 @@ pub fn run_train(args: TrainArgs) -> anyhow::Result<()> {
         pose_correction_median_mrad: corrections.map(|c| c.0),
         pose_correction_median_mm: corrections.map(|c| c.1),
         heldout_pose_fits: heldout_fits,
+        heldout_pose_seconds,
         checkpoint: args.out.display().to_string(),
     };
     if args.json {
