@@ -20,8 +20,8 @@ use nirf_tof::seeded_rng::SeededRng;
 use serde::{Deserialize, Serialize};
 
 use crate::pose_register::{
-    RegisterConfig, mean_row_losses, per_ray, ray_rows, register_frozen, registration_set,
-    render_offsets,
+    RegisterConfig, mean_row_losses, per_ray, ray_rows, ray_weights, register_frozen,
+    registration_set, render_offsets,
 };
 use crate::render::{RayBatch, RayShift};
 use crate::scan::ScanData;
@@ -200,7 +200,8 @@ pub fn row_losses(
     let row_of = ray_rows(set, rows, offsets.len());
     let field = trainer.inference_field();
     let (p1, p2) = render_offsets(trainer, &field, &set.rays, &per_ray(&row_of, offsets));
-    mean_row_losses(trainer, set, &row_of, &p1, &p2, offsets.len())
+    let weight = ray_weights(trainer, set, &row_of);
+    mean_row_losses(set, &row_of, &weight, (&p1, &p2), offsets.len())
 }
 
 /// How a held-out frame's fitted correction fared against its pose as found, measured by

@@ -2,13 +2,14 @@
 //! solved by damped Gauss-Newton (Levenberg-Marquardt) on its own rays, with the Jacobian of
 //! the rendered phase outputs taken by finite differences.
 //!
-//! Gradient steps on a few dozen rays a frame ([`crate::pose_refine::fit_frozen`], and the
-//! corrections trained with the field) leave each frame's turn a third to half a pixel off
-//! on a streak panel seen near head on, where one pixel of the streak's or an edge's place
-//! is most of the frame's error. A frame's rays whose measurement changes most from pixel to
-//! pixel (the screen's edges, the streaks' flanks, the lattice's spots) carry nearly all of
-//! what places it; a few hundred of them, solved for together, place it to a small fraction
-//! of a pixel. A step is kept only where it lowers the frame's loss over those rays.
+//! Gradient steps on a few dozen rays a frame ([`crate::pose_refine::fit_frozen`]) place a
+//! held-out frame only roughly, and on a streak panel seen near head on one pixel of the
+//! streak's or an edge's place is most of the frame's error. A frame's rays whose
+//! measurement changes most from pixel to pixel (the screen's edges, the streaks' flanks,
+//! the lattice's spots) carry nearly all of what places it; a few hundred of them, solved
+//! for together, place it against the field closely (in the tests, a frame 2.4 mm off is
+//! brought to 0.1 mm). A step is kept only where it lowers the frame's loss over those
+//! rays.
 //!
 //! [`crate::pose_refine::refined_poses`] registers the held-out frames this way after their
 //! fit. Training frames are not registered during training: on a streak panel that lowered
@@ -154,14 +155,25 @@ pub(crate) fn per_ray(row_of: &[Option<usize>], offsets: &[PoseOffset]) -> Vec<P
         .collect()
 }
 
-/// Each row's mean weighted data loss over its rays (zero for a row without rays), given
-/// the rays' rendered phase outputs.
-pub(crate) fn mean_row_losses(
+/// Each ray's weight in the data loss ([`Trainer::loss_weight`]), over the rays `row_of`
+/// covers.
+pub(crate) fn ray_weights(
     trainer: &Trainer,
     set: &TrainingSet,
     row_of: &[Option<usize>],
-    p1: &[f32],
-    p2: &[f32],
+) -> Vec<f64> {
+    (0..row_of.len())
+        .map(|i| trainer.loss_weight(f64::from(set.p1[i]), f64::from(set.p2[i])))
+        .collect()
+}
+
+/// Each row's mean weighted data loss over its rays (zero for a row without rays), given
+/// the rays' rendered phase outputs and their weights ([`ray_weights`]).
+pub(crate) fn mean_row_losses(
+    set: &TrainingSet,
+    row_of: &[Option<usize>],
+    weight: &[f64],
+    (p1, p2): (&[f32], &[f32]),
     n_rows: usize,
 ) -> Vec<f64> {
     let (mut sum, mut count) = (vec![0f64; n_rows], vec![0usize; n_rows]);
@@ -171,7 +183,7 @@ pub(crate) fn mean_row_losses(
         };
         let (y1, y2) = (f64::from(set.p1[i]), f64::from(set.p2[i]));
         let e = (f64::from(p1[i]) - y1).powi(2) + (f64::from(p2[i]) - y2).powi(2);
-        sum[r] += trainer.loss_weight(y1, y2) * e;
+        sum[r] += weight[i] * e;
         count[r] += 1;
     }
     sum.iter()
@@ -207,11 +219,9 @@ pub fn register_frozen(
     let n_rows = start.len();
     let row_of = ray_rows(set, rows, n_rows);
     let n = row_of.len();
-    let weight: Vec<f64> = (0..n)
-        .map(|i| trainer.loss_weight(f64::from(set.p1[i]), f64::from(set.p2[i])))
-        .collect();
+    let weight = ray_weights(trainer, set, &row_of);
     let per_ray = |offsets: &[PoseOffset]| per_ray(&row_of, offsets);
-    let losses = |p1: &[f32], p2: &[f32]| mean_row_losses(trainer, set, &row_of, p1, p2, n_rows);
+    let losses = |p1: &[f32], p2: &[f32]| mean_row_losses(set, &row_of, &weight, (p1, p2), n_rows);
     let mut current = start.to_vec();
     let (mut b1, mut b2) = render_offsets(trainer, &field, &set.rays, &per_ray(&current));
     let mut loss = losses(&b1, &b2);
