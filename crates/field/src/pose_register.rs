@@ -33,7 +33,8 @@ use crate::training::{Trainer, TrainingSet};
 pub struct RegisterConfig {
     /// Rays per frame, the most informative ones ([`informative_rays`]).
     pub rays_per_frame: usize,
-    /// Gauss-Newton iterations (each renders the rays seven times).
+    /// Gauss-Newton iterations (each renders the rays of the frames whose correction moved
+    /// seven times, the others once).
     pub iterations: usize,
     /// Finite-difference step of the Jacobian, radians and metres.
     pub probe: f64,
@@ -227,25 +228,32 @@ pub fn register_frozen(
     let mut loss = losses(&b1, &b2);
     let loss_before = loss.clone();
     let mut damping = vec![1e-3f64; n_rows];
+    // The probes' renders per parameter, kept between iterations: only the rays of rows
+    // whose correction moved since are rendered again (a refused step leaves a row's
+    // Jacobian as it was).
+    let mut columns: Vec<(Vec<f32>, Vec<f32>)> = vec![(vec![0.0; n], vec![0.0; n]); 6];
+    let mut moved = vec![true; n_rows];
     for _ in 0..config.iterations {
         let mut normal = vec![Matrix6::<f64>::zeros(); n_rows];
         let mut rhs = vec![Vector6::<f64>::zeros(); n_rows];
-        let mut columns: Vec<(Vec<f32>, Vec<f32>)> = Vec::with_capacity(6);
-        for j in 0..6 {
-            let probed: Vec<PoseOffset> = current
+        let stale: Vec<usize> = (0..n)
+            .filter(|&i| row_of[i].is_some_and(|r| moved[r]))
+            .collect();
+        let stale_rays = set.rays.select(&stale);
+        for (j, (c1, c2)) in columns.iter_mut().enumerate() {
+            let probed: Vec<PoseOffset> = stale
                 .iter()
-                .map(|o| {
-                    let mut o = *o;
+                .map(|&i| {
+                    let mut o = row_of[i].map_or([0.0; 6], |r| current[r]);
                     o[j] += config.probe;
                     o
                 })
                 .collect();
-            columns.push(render_offsets(
-                trainer,
-                &field,
-                &set.rays,
-                &per_ray(&probed),
-            ));
+            let (p1, p2) = render_offsets(trainer, &field, &stale_rays, &probed);
+            for (k, &i) in stale.iter().enumerate() {
+                c1[i] = p1[k];
+                c2[i] = p2[k];
+            }
         }
         for i in 0..n {
             let Some(r) = row_of[i] else {
@@ -293,6 +301,7 @@ pub fn register_frozen(
         let (c1, c2) = render_offsets(trainer, &field, &set.rays, &per_ray(&candidate));
         let tried = losses(&c1, &c2);
         let better: Vec<bool> = (0..n_rows).map(|r| tried[r] < loss[r]).collect();
+        moved.clone_from(&better);
         for r in 0..n_rows {
             if better[r] {
                 current[r] = candidate[r];
