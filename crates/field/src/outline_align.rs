@@ -1,17 +1,19 @@
 //! Pose correction from the screen's outline: tracked poses are off by millimetres and
 //! tenths of a degree, enough to move the screen by a pixel or two between frames, which
-//! blurs the few pixels a camera's retro-reflection covers. Each frame's dark screen region
-//! (its holes filled) is compared with the screen rectangle projected by the frame's pose,
-//! and the pose is turned by the small pan and tilt that bring the projection's centroid
-//! onto the region's. For points on the screen's plane that is what matters: a position
-//! error and the rotation that cancels its image shift are indistinguishable there.
+//! blurs the few pixels a camera's retro-reflection covers. Each frame's screen region (the
+//! dark region, joined by the dark parts of the panel that a bright streak of its pattern
+//! cuts off, its holes and deep bays filled) is compared with the screen rectangle projected
+//! by the frame's pose, and the pose is turned by the small pan and tilt that bring the
+//! projection's centroid onto the region's. For points on the screen's plane that is what
+//! matters: a position error and the rotation that cancels its image shift are
+//! indistinguishable there.
 //!
 //! Frames whose region is not found (no outline, or the region reaches the image's edge),
 //! or is not the whole screen (its area disagrees with the projected rectangle's, as when
-//! the sensor faces the panel and a bright streak of its pattern cuts it), are centred by
-//! the outline's sides instead: each side, where the dark pixels near the projected screen
-//! end, says how far the screen lies along its normal, and a side that a streak has cut
-//! (more inward than its opposite) is left out. Frames where that fails keep their pose.
+//! a bright streak runs along one side), are centred by the outline's sides instead: each
+//! side, where the dark pixels near the projected screen end, says how far the screen lies
+//! along its normal, and a side that a streak has cut (more inward than its opposite) is
+//! left out. Frames where that fails keep their pose.
 
 use std::collections::VecDeque;
 
@@ -20,7 +22,7 @@ use nirf_tof::frame::neighbours4;
 use nirf_tof::{PhaseFrame, Pose, SensorSpec};
 use serde::{Deserialize, Serialize};
 
-use crate::pose_init::{Quad, outline_points};
+use crate::pose_init::{Quad, convex_hull, outline_points};
 use crate::screen_prompt::{MaskSeed, ScreenHint};
 use crate::slab::{ScreenSlab, SlabConfig, screen_mask};
 
@@ -85,6 +87,55 @@ pub fn filled_screen_region(frame: &PhaseFrame, seed: MaskSeed, config: &SlabCon
         }
     }
     outside.iter().map(|o| !o).collect()
+}
+
+/// Dark pieces near the projected screen smaller than this (pixels) are left out of a frame's
+/// region: specks of noise on the wall, not parts of the panel.
+const MIN_PIECE_PX: usize = 30;
+
+/// A bay of the region (pixels inside its convex hull but not in it) is filled when it
+/// reaches at least this far inside the hull, pixels: a bright streak or highlight of the
+/// panel's pattern that opens onto a side, not a pixel of noise along it.
+const BAY_DEPTH_PX: f64 = 2.0;
+
+/// The whole screen's region in `frame` around `guess` (the screen's corners projected from
+/// the frame's pose): the filled dark region around `seed` ([`filled_screen_region`]),
+/// joined by every piece of at least 30 pixels darker than the walls beside it within 5
+/// pixels of `guess` (the part of the panel that a bright streak across it cuts off), with
+/// its deep bays filled (those reaching 2 pixels or more inside its convex hull). The
+/// panel's pattern only ever brightens the screen, so what it takes from the dark region
+/// lies inside the screen's convex outline, and the hull gives it back; the screen's corners
+/// and sides are left where the data put them.
+///
+/// Measured on simulated 120-frame Fold4 scans (seed 11), whose panel shows broad streaks
+/// and a lattice of spots: with the exact poses, the screen's centre as aligned scattered
+/// by 0.27 / 0.31 pixel (x / y, rms about an 11-frame running mean) from the seed's region
+/// alone and by 0.18 / 0.17 with the whole region, and the frames left to their sides (see
+/// [`align_to_outline`]) fell from 25 to 2.
+pub fn whole_screen_region(
+    frame: &PhaseFrame,
+    seed: MaskSeed,
+    guess: &Quad,
+    config: &SlabConfig,
+) -> Vec<bool> {
+    let w = frame.width as usize;
+    let mut region = filled_screen_region(frame, seed, config);
+    if let Some((dark, _, _)) = dark_near(frame, guess) {
+        let pieces = large_components(&dark, w, MIN_PIECE_PX);
+        for (r, p) in region.iter_mut().zip(&pieces) {
+            *r |= *p;
+        }
+    }
+    let pixels: Vec<[f64; 2]> = region
+        .iter()
+        .enumerate()
+        .filter(|(_, r)| **r)
+        .map(|(i, _)| [(i % w) as f64, (i / w) as f64])
+        .collect();
+    if pixels.len() < 3 {
+        return region;
+    }
+    with_deep_bays(&region, w, &convex_hull(pixels), BAY_DEPTH_PX)
 }
 
 /// The image points of the rectangle `rect` (`[x0, y0, x1, y1]` on the slab's plane, local
@@ -158,6 +209,100 @@ fn projected_centroid(
     (area.abs() > 1e-9).then(|| ([cx / (3.0 * area), cy / (3.0 * area)], 0.5 * area.abs()))
 }
 
+/// `region` with its deep bays filled: the pixels inside the convex polygon `hull`
+/// (counter-clockwise, pixel centres) that are not in `region`, taken by 4-connected
+/// component, where a component reaches at least `depth` pixels inside the hull.
+fn with_deep_bays(region: &[bool], w: usize, hull: &[[f64; 2]], depth: f64) -> Vec<bool> {
+    let mut out = region.to_vec();
+    if hull.len() < 3 {
+        return out;
+    }
+    let h = region.len() / w;
+    let inside_by = |p: [f64; 2]| -> f64 {
+        (0..hull.len())
+            .map(|k| {
+                let (a, b) = (hull[k], hull[(k + 1) % hull.len()]);
+                let (dx, dy) = (b[0] - a[0], b[1] - a[1]);
+                (dx * (p[1] - a[1]) - dy * (p[0] - a[0])) / dx.hypot(dy).max(1e-9)
+            })
+            .fold(f64::INFINITY, f64::min)
+    };
+    let (mut u0, mut u1, mut v0, mut v1) = (w, 0, h, 0);
+    for p in hull {
+        u0 = u0.min(p[0].floor().max(0.0) as usize);
+        u1 = u1.max((p[0].ceil() as usize + 1).min(w));
+        v0 = v0.min(p[1].floor().max(0.0) as usize);
+        v1 = v1.max((p[1].ceil() as usize + 1).min(h));
+    }
+    let mut depth_of = vec![f64::NEG_INFINITY; region.len()];
+    for v in v0..v1 {
+        for u in u0..u1 {
+            let i = v * w + u;
+            if !region[i] {
+                depth_of[i] = inside_by([u as f64, v as f64]);
+            }
+        }
+    }
+    let mut seen = vec![false; region.len()];
+    for start in 0..region.len() {
+        if seen[start] || depth_of[start] < 0.0 {
+            continue;
+        }
+        let mut component = vec![start];
+        seen[start] = true;
+        let mut next = 0;
+        let mut deepest = f64::NEG_INFINITY;
+        while next < component.len() {
+            let i = component[next];
+            next += 1;
+            deepest = deepest.max(depth_of[i]);
+            for j in neighbours4(i, w, h) {
+                if !seen[j] && depth_of[j] >= 0.0 {
+                    seen[j] = true;
+                    component.push(j);
+                }
+            }
+        }
+        if deepest >= depth {
+            for i in component {
+                out[i] = true;
+            }
+        }
+    }
+    out
+}
+
+/// The pixels of `mask` in its 4-connected components of at least `min` pixels.
+fn large_components(mask: &[bool], w: usize, min: usize) -> Vec<bool> {
+    let h = mask.len() / w;
+    let mut out = vec![false; mask.len()];
+    let mut seen = vec![false; mask.len()];
+    for start in 0..mask.len() {
+        if seen[start] || !mask[start] {
+            continue;
+        }
+        seen[start] = true;
+        let mut component = vec![start];
+        let mut next = 0;
+        while next < component.len() {
+            let i = component[next];
+            next += 1;
+            for j in neighbours4(i, w, h) {
+                if !seen[j] && mask[j] {
+                    seen[j] = true;
+                    component.push(j);
+                }
+            }
+        }
+        if component.len() >= min {
+            for i in component {
+                out[i] = true;
+            }
+        }
+    }
+    out
+}
+
 /// One Sutherland-Hodgman step: the part of `polygon` on one side of `coordinate[axis] =
 /// bound`.
 fn clip(polygon: &[[f64; 2]], axis: usize, bound: f64, keep_below: bool) -> Vec<[f64; 2]> {
@@ -189,15 +334,17 @@ const REGION_AREA_TOLERANCE: f64 = 0.06;
 /// Turns each pose so that the projection of the screen rectangle `rect` (in `slab`'s local
 /// frame) is centred on the frame's own screen region. Two rounds per frame.
 ///
+/// Each frame's region is the whole screen's ([`whole_screen_region`]): a bright streak of
+/// the panel's pattern that runs across the screen cuts the dark region around the seed in
+/// two, and one side's centroid lies a quarter of the screen off; turning the poses onto it
+/// put Fold4's 2 to 3.5 degrees off, against tracking's 0.2 to 0.8, so that the field could
+/// not place the streaks in view direction.
+///
 /// A frame's region is only trusted when its area agrees with the projected rectangle's as
-/// the scan's other frames do (within [`REGION_AREA_TOLERANCE`] of their median ratio). A
-/// bright streak of the panel's pattern that runs across the whole screen cuts the dark
-/// region in two, and the seed keeps one side: its centroid then lies a quarter of the
-/// screen off, and turning the pose onto it put Fold4's poses 2 to 3.5 degrees off, against
-/// tracking's 0.2 to 0.8, so that the field could not place the streaks in view direction:
-/// it rendered them at a seventh of their brightness, even in the frames it trained on.
-/// Such frames, and those whose region is not found, are then centred by their outline's
-/// sides where those can be read ([`AlignReport::by_sides`]).
+/// the scan's other frames do (within [`REGION_AREA_TOLERANCE`] of their median ratio): a
+/// streak along one side narrows it, and no hull gives that back. Such frames, and those
+/// whose region is not found, are then centred by their outline's sides where those can be
+/// read ([`AlignReport::by_sides`]).
 pub fn align_to_outline(
     spec: &SensorSpec,
     frames: &[PhaseFrame],
@@ -215,7 +362,8 @@ pub fn align_to_outline(
         .zip(poses)
         .zip(seeds)
         .map(|((frame, pose), seed)| {
-            let region = filled_screen_region(frame, *seed, config);
+            let guess = projected_corners(spec, pose, slab, rect)?;
+            let region = whole_screen_region(frame, *seed, &guess, config);
             let count = region.iter().filter(|r| **r).count();
             if count < 50 {
                 return None;
@@ -699,5 +847,76 @@ mod tests {
             outward_of_sides(&reversed, [55.0, 30.0]),
             [-10.0, -45.0, -10.0, 5.0],
         );
+    }
+
+    /// A 30 x 20 pixel mask on a 40 x 30 image with its top-left corner at (5, 5), less
+    /// `cut` and plus `extra`.
+    fn rectangle_mask(cut: &[(usize, usize)], extra: &[(usize, usize)]) -> Vec<bool> {
+        let w = 40;
+        let mut mask = vec![false; w * 30];
+        for v in 5..25 {
+            for u in 5..35 {
+                mask[v * w + u] = true;
+            }
+        }
+        for &(u, v) in cut {
+            mask[v * w + u] = false;
+        }
+        for &(u, v) in extra {
+            mask[v * w + u] = true;
+        }
+        mask
+    }
+
+    fn hull_of(mask: &[bool], w: usize) -> Vec<[f64; 2]> {
+        convex_hull(
+            mask.iter()
+                .enumerate()
+                .filter(|(_, m)| **m)
+                .map(|(i, _)| [(i % w) as f64, (i / w) as f64])
+                .collect(),
+        )
+    }
+
+    #[test]
+    fn a_deep_bay_is_filled_and_a_shallow_one_is_not() {
+        let w = 40;
+        // A streak 3 pixels wide opening onto the right side, 6 pixels deep; a dent one
+        // pixel deep in the top side; and one pixel of noise standing out of the bottom
+        // side, whose hull leaves thin slivers beside it.
+        let mut cut: Vec<(usize, usize)> = (29..35)
+            .flat_map(|u| (14..17).map(move |v| (u, v)))
+            .collect();
+        cut.push((12, 5));
+        let mask = rectangle_mask(&cut, &[(20, 25)]);
+        let filled = with_deep_bays(&mask, w, &hull_of(&mask, w), BAY_DEPTH_PX);
+        for &(u, v) in &cut[..cut.len() - 1] {
+            assert!(filled[v * w + u], "streak pixel ({u}, {v}) filled");
+        }
+        assert!(!filled[5 * w + 12], "the dent stays");
+        // Nothing outside the hull, and nothing in the slivers beside the noise pixel.
+        let added: Vec<usize> = (0..mask.len()).filter(|&i| filled[i] && !mask[i]).collect();
+        assert_eq!(added.len(), cut.len() - 1, "{added:?}");
+    }
+
+    #[test]
+    fn pieces_smaller_than_the_least_are_left_out() {
+        let w = 40;
+        let mut mask = vec![false; w * 30];
+        // A 6 x 6 piece and a 3 x 3 one, apart.
+        for v in 2..8 {
+            for u in 2..8 {
+                mask[v * w + u] = true;
+            }
+        }
+        for v in 20..23 {
+            for u in 30..33 {
+                mask[v * w + u] = true;
+            }
+        }
+        let kept = large_components(&mask, w, 10);
+        assert_eq!(kept.iter().filter(|k| **k).count(), 36);
+        assert!(kept[2 * w + 2] && !kept[20 * w + 30]);
+        assert_eq!(large_components(&mask, w, 9), mask);
     }
 }

@@ -203,20 +203,21 @@ fn assert_brought_back(spec: &SensorSpec, before: &Pose, after: &Pose, exact: &P
 }
 
 #[test]
-fn a_frame_whose_screen_a_bright_streak_cuts_is_centred_by_its_sides() {
+fn a_frame_whose_screen_a_bright_streak_cuts_is_aligned_by_its_whole_region() {
     let spec = SensorSpec::nimbus_3d();
     // In frame 1 a streak runs down the screen right of its centre: the dark region around
     // the centre is only the screen's left 70%, and its centroid a quarter of the screen
-    // off.
+    // off. The dark part right of the streak joins it, and the streak between them lies
+    // inside their convex hull: the whole screen's region.
     let (exact, tracked, aligned, report) = align_with_streaks_in_frame_1(&spec, &[[0.03, 0.045]]);
     assert_eq!(
         (report.aligned, report.cut, report.skipped, report.by_sides),
-        (3, 1, 0, 1),
+        (4, 0, 0, 0),
         "{report:?}"
     );
     let miss = |pose: &Pose, exact: &Pose| centre_miss(&spec, pose, exact);
-    // Tracked, the frame puts the screen's centre a pixel and a half off; its four sides
-    // (the dark pixels either side of the streak) put it back.
+    // Tracked, the frame puts the screen's centre a pixel and a half off; its region puts it
+    // back.
     assert_brought_back(&spec, &tracked[1], &aligned[1], &exact[1]);
     for k in [0, 2, 3] {
         assert!(
@@ -224,13 +225,19 @@ fn a_frame_whose_screen_a_bright_streak_cuts_is_centred_by_its_sides() {
             "frame {k}"
         );
     }
-    // A second streak along its right side moves that side 3 pixels inward: the side is
-    // dropped and the left one centres the frame alone.
+}
+
+#[test]
+fn a_frame_whose_screen_a_streak_along_a_side_narrows_is_centred_by_its_sides() {
+    let spec = SensorSpec::nimbus_3d();
+    // A second streak along frame 1's right side moves that side 3 pixels inward, which no
+    // hull gives back: the frame's region is too small, the side is dropped and the left
+    // one centres the frame alone.
     let (exact, tracked, aligned, report) =
         align_with_streaks_in_frame_1(&spec, &[[0.03, 0.045], [0.068, 0.075]]);
     assert_eq!((report.cut, report.by_sides), (1, 1), "{report:?}");
     assert_brought_back(&spec, &tracked[1], &aligned[1], &exact[1]);
-    // Without the streak, that frame is aligned by its region like the others.
+    // Without the streaks, that frame is aligned by its region like the others.
     let (_, _, _, report) = align_with_streaks_in_frame_1(&spec, &[]);
     assert_eq!(
         (report.aligned, report.cut, report.by_sides),
