@@ -36,8 +36,9 @@
 //! highlight covers the panel or cuts it short; or a few pixels short of the sweep's
 //! outline; or with a side no line fits), are placed between their neighbours: on the
 //! smoothed sweep at their time, turned in proportion between the placed frames around
-//! them. [`crate::outline_align::centre_borrowed_by_sides`] then centres them by the sides
-//! of their outline that can be read, and refinement moves them from there.
+//! them. [`crate::outline_align::align_found_poses`] then turns every frame, placed or not,
+//! onto its whole screen region's centroid (or centres it by its outline's sides where
+//! that region is not the whole screen), and refinement moves them from there.
 //!
 //! A screen off the image centre (clutter, a sensor aimed askew) is found from an operator's
 //! prompt in one frame: the search starts there and follows the outline from frame to frame.
@@ -87,8 +88,12 @@ pub struct InitReport {
     /// The frames placed between their neighbours, by index.
     #[serde(default)]
     pub borrowed_frames: Vec<usize>,
-    /// Of those, the frames then centred by their outline's sides
-    /// ([`crate::outline_align::centre_borrowed_by_sides`]).
+    /// Frames then turned onto their whole screen region's centroid
+    /// ([`crate::outline_align::align_found_poses`]).
+    #[serde(default)]
+    pub aligned: usize,
+    /// Frames whose region was not the whole screen, then centred by their outline's sides
+    /// instead.
     #[serde(default)]
     pub by_sides: usize,
     /// Median width and height of the outline's rectangle over the frames that showed one,
@@ -661,6 +666,7 @@ pub fn initial_poses(
         median_size_m: size,
         partial,
         borrowed_frames: (0..frames.len()).filter(|&k| found[k].is_none()).collect(),
+        aligned: 0,
         by_sides: 0,
         levelled: levelling.turned,
         median_levelling_deg: levelling.median_turn_rad.to_degrees(),

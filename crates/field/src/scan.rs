@@ -10,7 +10,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::error::{FieldError, Result};
 use crate::model::{FieldConfig, LobeConfig, SurfacePrior};
-use crate::outline_align::{aligned_poses, centre_borrowed_by_sides};
+use crate::outline_align::{align_found_poses, aligned_poses};
 use crate::pose_init::{InitReport, initial_poses};
 use crate::pose_smooth::tracked_poses;
 use crate::render::{GridPlacement, RayBatch, Sampling};
@@ -118,35 +118,26 @@ impl ScanData {
                 .map_err(|e| FieldError::Data(format!("{}: {e}", bundle.location())))?;
             (poses, Some(report))
         };
-        // Poses found from the outline's sides need no turning towards its centroid (which a
-        // bright pattern in the panel can pull).
-        let align = slab_config.align_rounds > 0 && pose_init.is_none();
-        let (poses, slab) = if align {
-            let (aligned, slab, _) =
-                aligned_poses(&spec, &phase, &poses, slab_config, slab_config.align_rounds)?;
-            (aligned, slab)
-        } else {
-            let slab = ScreenSlab::estimate(&spec, &phase, &poses, slab_config)?;
-            match pose_init.as_mut() {
-                // Frames placed between their neighbours are centred by their own outline's
-                // sides where those can be read, and the slab is fitted again with them.
-                Some(report) if !report.borrowed_frames.is_empty() => {
-                    let placed: Vec<bool> = (0..poses.len())
-                        .map(|k| !report.borrowed_frames.contains(&k))
-                        .collect();
-                    let (centred, count) = centre_borrowed_by_sides(
-                        &spec,
-                        &phase,
-                        &poses,
-                        &placed,
-                        &slab,
-                        slab_config,
-                    );
-                    report.by_sides = count;
-                    let slab = ScreenSlab::estimate(&spec, &phase, &centred, slab_config)?;
-                    (centred, slab)
-                }
-                _ => (poses, slab),
+        // Tracked poses are aligned to the outline with the slab fitted again each round;
+        // poses found from the data are aligned once, to the slab their own screens give.
+        let align = slab_config.align_rounds > 0;
+        let (poses, slab) = match pose_init.as_mut() {
+            None if align => {
+                let (aligned, slab, _) =
+                    aligned_poses(&spec, &phase, &poses, slab_config, slab_config.align_rounds)?;
+                (aligned, slab)
+            }
+            Some(report) if align => {
+                let slab = ScreenSlab::estimate(&spec, &phase, &poses, slab_config)?;
+                let (aligned, done) = align_found_poses(&spec, &phase, &poses, &slab, slab_config)?;
+                report.aligned = done.aligned;
+                report.by_sides = done.by_sides;
+                let slab = ScreenSlab::estimate(&spec, &phase, &aligned, slab_config)?;
+                (aligned, slab)
+            }
+            _ => {
+                let slab = ScreenSlab::estimate(&spec, &phase, &poses, slab_config)?;
+                (poses, slab)
             }
         };
         let mut frames = Vec::with_capacity(phase.len());

@@ -3,7 +3,7 @@
 
 use nalgebra::{UnitQuaternion, Vector3};
 use nirf_field::ScreenSlab;
-use nirf_field::outline_align::{align_to_outline, centre_borrowed_by_sides};
+use nirf_field::outline_align::{align_found_poses, align_to_outline};
 use nirf_field::screen_prompt::MaskSeed;
 use nirf_field::slab::SlabConfig;
 use nirf_tof::{PhaseFrame, Pose, SensorSpec};
@@ -247,39 +247,48 @@ fn a_frame_whose_screen_a_streak_along_a_side_narrows_is_centred_by_its_sides() 
 }
 
 #[test]
-fn a_frame_placed_between_its_neighbours_is_centred_by_its_sides() {
+fn the_frames_of_a_scan_without_poses_are_aligned_to_their_whole_region() {
     let spec = SensorSpec::nimbus_3d();
-    // A scan without poses: frames 0, 2 and 3 were placed from their own outline, frame 1
-    // (seen head on, a streak cutting its dark region and a second one along its right
-    // side) between its neighbours, which left its view 0.3 degrees off in pan and 0.2 in
-    // tilt.
+    // A scan without poses: frame 1 (seen head on, a streak cutting its dark region) was
+    // placed between its neighbours, and frame 3 from its own outline, a streak or highlight
+    // bending it; both views are 0.3 degrees off in pan and 0.2 in tilt.
+    let (frames, exact, off) = four_frames_with_streaks_in_frame_1(&spec, &[[0.03, 0.045]]);
+    let found = vec![exact[0], off[1], exact[2], off[3]];
+    let (aligned, report) = align_found_poses(
+        &spec,
+        &frames,
+        &found,
+        &phone_slab(),
+        &SlabConfig::default(),
+    )
+    .expect("aligned");
+    assert_eq!(
+        (report.aligned, report.cut, report.by_sides),
+        (4, 0, 0),
+        "{report:?}"
+    );
+    for k in [1, 3] {
+        assert_brought_back(&spec, &found[k], &aligned[k], &exact[k]);
+    }
+    // The frames whose view was right stay where they were, to a quarter of a pixel (the
+    // region's pixels, not the exact outline, place them).
+    for k in [0, 2] {
+        let miss = centre_miss(&spec, &aligned[k], &exact[k]);
+        assert!(miss < 0.25, "frame {k}: {miss}");
+    }
+    // A second streak along frame 1's right side narrows its region: it is centred by its
+    // sides instead, the others being their reference.
     let (frames, exact, off) =
         four_frames_with_streaks_in_frame_1(&spec, &[[0.03, 0.045], [0.068, 0.075]]);
-    let mut placed = exact.clone();
-    placed[1] = off[1];
-    let own = [true, false, true, true];
-    let (centred, count) = centre_borrowed_by_sides(
+    let found = vec![exact[0], off[1], exact[2], exact[3]];
+    let (aligned, report) = align_found_poses(
         &spec,
         &frames,
-        &placed,
-        &own,
+        &found,
         &phone_slab(),
         &SlabConfig::default(),
-    );
-    assert_eq!(count, 1);
-    assert_brought_back(&spec, &placed[1], &centred[1], &exact[1]);
-    // The frames placed from their own outline are the reference and keep their poses.
-    for k in [0, 2, 3] {
-        assert_eq!(centred[k], placed[k], "frame {k}");
-    }
-    // Every frame placed from its own outline: nothing to centre.
-    let (kept, count) = centre_borrowed_by_sides(
-        &spec,
-        &frames,
-        &placed,
-        &[true; 4],
-        &phone_slab(),
-        &SlabConfig::default(),
-    );
-    assert_eq!((count, kept), (0, placed));
+    )
+    .expect("aligned");
+    assert_eq!((report.cut, report.by_sides), (1, 1), "{report:?}");
+    assert_brought_back(&spec, &found[1], &aligned[1], &exact[1]);
 }
