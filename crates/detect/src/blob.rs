@@ -1,9 +1,7 @@
 //! Connected components of a pixel mask (4-connectivity, as LAPD's filter uses), with the
 //! figures both stages and the baseline test: area, bounding box, centroid, peak.
 
-use std::collections::VecDeque;
-
-use nirf_tof::frame::neighbours4;
+use nirf_tof::frame::components4;
 
 /// One connected component.
 #[derive(Debug, Clone, PartialEq)]
@@ -40,30 +38,10 @@ impl Blob {
 /// The 4-connected components of `mask` (`width * height`, row-major), each with its centroid
 /// weighted by `score` (clamped at zero; unweighted where all weights vanish).
 pub fn connected_components(mask: &[bool], score: &[f32], width: usize) -> Vec<Blob> {
-    let n = mask.len();
-    let height = n.checked_div(width).unwrap_or(0);
-    let mut seen = vec![false; n];
-    let mut blobs = Vec::new();
-    let mut queue = VecDeque::new();
-    for start in 0..n {
-        if !mask[start] || seen[start] {
-            continue;
-        }
-        seen[start] = true;
-        queue.push_back(start);
-        let mut pixels = Vec::new();
-        while let Some(i) = queue.pop_front() {
-            pixels.push(i);
-            for j in neighbours4(i, width, height) {
-                if mask[j] && !seen[j] {
-                    seen[j] = true;
-                    queue.push_back(j);
-                }
-            }
-        }
-        blobs.push(describe(pixels, score, width));
-    }
-    blobs
+    components4(mask, width)
+        .into_iter()
+        .map(|pixels| describe(pixels, score, width))
+        .collect()
 }
 
 fn describe(pixels: Vec<usize>, score: &[f32], width: usize) -> Blob {

@@ -18,7 +18,7 @@
 use std::collections::VecDeque;
 
 use nalgebra::{UnitQuaternion, Vector3};
-use nirf_tof::frame::neighbours4;
+use nirf_tof::frame::{components4, neighbours4};
 use nirf_tof::{PhaseFrame, Pose, SensorSpec};
 use serde::{Deserialize, Serialize};
 
@@ -243,28 +243,10 @@ fn with_deep_bays(region: &[bool], w: usize, hull: &[[f64; 2]], depth: f64) -> V
             }
         }
     }
-    let mut seen = vec![false; region.len()];
-    for start in 0..region.len() {
-        if seen[start] || depth_of[start] < 0.0 {
-            continue;
-        }
-        let mut component = vec![start];
-        seen[start] = true;
-        let mut next = 0;
-        let mut deepest = f64::NEG_INFINITY;
-        while next < component.len() {
-            let i = component[next];
-            next += 1;
-            deepest = deepest.max(depth_of[i]);
-            for j in neighbours4(i, w, h) {
-                if !seen[j] && depth_of[j] >= 0.0 {
-                    seen[j] = true;
-                    component.push(j);
-                }
-            }
-        }
-        if deepest >= depth {
-            for i in component {
+    let bays: Vec<bool> = depth_of.iter().map(|d| *d >= 0.0).collect();
+    for bay in components4(&bays, w) {
+        if bay.iter().any(|&i| depth_of[i] >= depth) {
+            for i in bay {
                 out[i] = true;
             }
         }
@@ -274,30 +256,10 @@ fn with_deep_bays(region: &[bool], w: usize, hull: &[[f64; 2]], depth: f64) -> V
 
 /// The pixels of `mask` in its 4-connected components of at least `min` pixels.
 fn large_components(mask: &[bool], w: usize, min: usize) -> Vec<bool> {
-    let h = mask.len() / w;
     let mut out = vec![false; mask.len()];
-    let mut seen = vec![false; mask.len()];
-    for start in 0..mask.len() {
-        if seen[start] || !mask[start] {
-            continue;
-        }
-        seen[start] = true;
-        let mut component = vec![start];
-        let mut next = 0;
-        while next < component.len() {
-            let i = component[next];
-            next += 1;
-            for j in neighbours4(i, w, h) {
-                if !seen[j] && mask[j] {
-                    seen[j] = true;
-                    component.push(j);
-                }
-            }
-        }
-        if component.len() >= min {
-            for i in component {
-                out[i] = true;
-            }
+    for piece in components4(mask, w).into_iter().filter(|c| c.len() >= min) {
+        for i in piece {
+            out[i] = true;
         }
     }
     out

@@ -118,6 +118,35 @@ pub fn neighbours4(i: usize, width: usize, height: usize) -> impl Iterator<Item 
     .flatten()
 }
 
+/// The 4-connected components of `mask` (`width` pixels a row, row-major): each the pixel
+/// indices of one component in breadth-first order from its first pixel, the components in
+/// the order of their first pixels.
+pub fn components4(mask: &[bool], width: usize) -> Vec<Vec<usize>> {
+    let n = mask.len();
+    let height = n.checked_div(width).unwrap_or(0);
+    let mut seen = vec![false; n];
+    let mut components = Vec::new();
+    for start in 0..n {
+        if !mask[start] || seen[start] {
+            continue;
+        }
+        seen[start] = true;
+        let mut pixels = vec![start];
+        let mut next = 0;
+        while let Some(&i) = pixels.get(next) {
+            next += 1;
+            for j in neighbours4(i, width, height) {
+                if mask[j] && !seen[j] {
+                    seen[j] = true;
+                    pixels.push(j);
+                }
+            }
+        }
+        components.push(pixels);
+    }
+    components
+}
+
 impl PhaseFrame {
     /// A frame of zeros, every pixel valid.
     pub fn zeros(width: u32, height: u32) -> Self {
@@ -161,7 +190,7 @@ impl PhaseFrame {
 
 #[cfg(test)]
 mod neighbour_tests {
-    use super::neighbours4;
+    use super::{components4, neighbours4};
 
     #[test]
     fn neighbours4_stay_inside_the_image() {
@@ -169,5 +198,19 @@ mod neighbour_tests {
         assert_eq!(n(5), vec![4, 6, 1, 9]);
         assert_eq!(n(0), vec![1, 4]);
         assert_eq!(n(11), vec![10, 7]);
+    }
+
+    #[test]
+    fn components_are_four_connected_and_ordered_by_their_first_pixel() {
+        // 4 x 3:
+        // . X X .
+        // X . X .
+        // X . . X
+        let mask = [
+            false, true, true, false, true, false, true, false, true, false, false, true,
+        ];
+        let components = components4(&mask, 4);
+        assert_eq!(components, vec![vec![1, 2, 6], vec![4, 8], vec![11]]);
+        assert!(components4(&[false; 6], 3).is_empty());
     }
 }
