@@ -48,6 +48,9 @@ pub struct FitSettings {
     pub refine_poses: bool,
     /// Learning rate of the pose corrections (milliradians and millimetres per step).
     pub pose_lr: f64,
+    /// The step at which pose refinement starts; `None`: a quarter of the steps, at most
+    /// [`PoseRefineConfig::default`]'s.
+    pub pose_start: Option<usize>,
     /// Steps of the held-out frames' pose fit with the field frozen (0: they keep their
     /// poses as found).
     pub heldout_pose_steps: usize,
@@ -76,6 +79,7 @@ impl FitSettings {
             prompt: None,
             refine_poses: true,
             pose_lr: PoseRefineConfig::default().learning_rate,
+            pose_start: None,
             heldout_pose_steps: PoseRefineConfig::default().heldout_steps,
             heldout_registration: RegisterConfig::default(),
             specular_lobe: true,
@@ -111,7 +115,9 @@ impl FitSettings {
             lobe_refit_every: self.lobe_refit_every,
             // The field first learns what the frames see, then the poses follow its gradients.
             pose_refinement: self.refine_poses.then(|| PoseRefineConfig {
-                start: (self.iters / 4).min(PoseRefineConfig::default().start),
+                start: self
+                    .pose_start
+                    .unwrap_or((self.iters / 4).min(PoseRefineConfig::default().start)),
                 learning_rate: self.pose_lr,
                 heldout_steps: self.heldout_pose_steps,
                 heldout_registration: self.heldout_registration,

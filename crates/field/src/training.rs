@@ -48,9 +48,10 @@ pub struct TrainConfig {
     /// Per-frame pose corrections trained with the field (rays' `frame` is their pose's
     /// row); `None` keeps the poses as given.
     pub pose_refinement: Option<PoseRefineConfig>,
-    /// Every this many steps the shared lobe is set to its least-squares fit of what the
-    /// rest of the field leaves unexplained over every training ray
-    /// ([`Trainer::refit_lobe`]); 0: the lobe learns by gradient steps alone.
+    /// Every this many steps, and at the last of [`Self::iterations`], the shared lobe is set
+    /// to its least-squares fit of what the rest of the field leaves unexplained over every
+    /// training ray ([`Trainer::refit_lobe`]), so that the field ends fitted to it; 0: the
+    /// lobe learns by gradient steps alone.
     pub lobe_refit_every: usize,
 }
 
@@ -88,7 +89,7 @@ pub struct StepTimes {
     pub forward_s: f64,
     /// The backward pass, seconds.
     pub backward_s: f64,
-    /// The optimiser steps (field and poses), seconds.
+    /// The optimiser steps (field and poses), seconds; the lobe's refits are not in it.
     pub optimiser_s: f64,
     /// The lobe's least-squares refits, seconds.
     pub lobe_refit_s: f64,
@@ -288,20 +289,19 @@ impl Trainer {
         }
         self.iteration += 1;
         let value = data.into_scalar::<f32>();
+        let optimised = std::time::Instant::now();
         let every = self.config.lobe_refit_every;
         if every > 0
-            && self.iteration.is_multiple_of(every)
-            && self.iteration < self.config.iterations
+            && (self.iteration.is_multiple_of(every) || self.iteration == self.config.iterations)
         {
             let t0 = std::time::Instant::now();
             self.refit_lobe(set);
             self.times.lobe_refit_s += t0.elapsed().as_secs_f64();
         }
-        let done = std::time::Instant::now();
         self.times.batch_s += (batched - start).as_secs_f64();
         self.times.forward_s += (forward - batched).as_secs_f64();
         self.times.backward_s += (backward - forward).as_secs_f64();
-        self.times.optimiser_s += (done - backward).as_secs_f64();
+        self.times.optimiser_s += (optimised - backward).as_secs_f64();
         value
     }
 

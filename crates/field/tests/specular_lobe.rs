@@ -226,6 +226,33 @@ fn a_refit_lobe_renders_a_sharp_streak_that_gradient_steps_leave_out() {
 }
 
 #[test]
+fn the_last_step_refits_the_lobe_whatever_the_refit_period() {
+    let set = views();
+    // 60 steps with a period of 100: no refit on the way, one at the last step, so the
+    // field ends as a plain run of 60 steps followed by one refit.
+    let mut periodic = trainer(13, 100, 60);
+    for _ in 0..60 {
+        periodic.step(&set);
+    }
+    let mut plain = trainer(13, 0, 60);
+    for _ in 0..60 {
+        plain.step(&set);
+    }
+    let unrefit = rel_error(&plain, &set, 0.5);
+    plain.refit_lobe(&set).expect("a lobe");
+    let refit = rel_error(&plain, &set, 0.5);
+    let ended = rel_error(&periodic, &set, 0.5);
+    assert!(
+        refit < 0.5 * unrefit,
+        "a refit must take most of the streak's error: {unrefit} before, {refit} after"
+    );
+    assert!(
+        (ended - refit).abs() <= 1e-4 * refit.max(1e-6),
+        "the run's last step must refit the lobe: {ended} at its end, {refit} refit, {unrefit} not"
+    );
+}
+
+#[test]
 fn rotation_gradients_through_the_lobe_match_finite_differences() {
     let mut set = TrainingSet::default();
     push_view(&mut set, 1.0, 0);

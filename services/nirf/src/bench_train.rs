@@ -144,12 +144,13 @@ pub fn run(args: BenchTrainArgs) -> anyhow::Result<()> {
     let steps = trainer.iteration().max(1) as f64;
     let per = |s: f64| 1000.0 * s / steps;
     println!(
-        "  per step: {:.0} ms (batch {:.1} ms, forward {:.0} ms, backward {:.0} ms, optimiser {:.0} ms)",
-        per(t.batch_s + t.forward_s + t.backward_s + t.optimiser_s),
+        "  per step: {:.0} ms (batch {:.1} ms, forward {:.0} ms, backward {:.0} ms, optimiser {:.0} ms, lobe refits {:.0} ms)",
+        per(t.batch_s + t.forward_s + t.backward_s + t.optimiser_s + t.lobe_refit_s),
         per(t.batch_s),
         per(t.forward_s),
         per(t.backward_s),
         per(t.optimiser_s),
+        per(t.lobe_refit_s),
     );
     match reached {
         Some((step, seconds)) => println!(

@@ -65,6 +65,10 @@ pub struct TrainArgs {
     /// Learning rate of the pose corrections, milliradians and millimetres per step.
     #[arg(long, default_value_t = PoseRefineConfig::default().learning_rate)]
     pose_lr: f64,
+    /// The step at which pose refinement starts (default: a quarter of the steps, at most
+    /// 150).
+    #[arg(long)]
+    pose_start: Option<usize>,
     /// Steps of the held-out frames' pose fit, with the field frozen (0: they keep their
     /// poses as found).
     #[arg(long, default_value_t = PoseRefineConfig::default().heldout_steps)]
@@ -210,6 +214,7 @@ pub fn run_train(args: TrainArgs) -> anyhow::Result<()> {
                 prompt: args.prompt.prompt(bundle.len())?,
                 refine_poses: !args.no_pose_refinement,
                 pose_lr: args.pose_lr,
+                pose_start: args.pose_start,
                 heldout_pose_steps: args.heldout_pose_steps,
                 heldout_registration: RegisterConfig {
                     rays_per_frame: args.heldout_register_rays,
