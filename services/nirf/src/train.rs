@@ -185,6 +185,12 @@ pub fn fit(bundle: &Bundle, settings: &FitSettings) -> anyhow::Result<Fitted> {
 
 /// Runs `nirf train`.
 pub fn run_train(args: TrainArgs) -> anyhow::Result<()> {
+    if let Some(start) = args.pose_start.filter(|&k| k >= args.iters) {
+        bail!(
+            "--pose-start {start}: the training has {} steps (--iters), so pose refinement would never start; use --no-pose-refinement to keep the poses as found",
+            args.iters
+        );
+    }
     let bundle = Bundle::open(&args.bundle)
         .with_context(|| format!("opening bundle {}", args.bundle.display()))?;
     let Fitted {

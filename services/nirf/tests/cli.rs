@@ -150,6 +150,19 @@ fn bad_arguments_and_bundles_are_named() {
             vec!["simulate", "--frames", "0", "--out", o],
             "at least one frame",
         ),
+        (
+            vec![
+                "train",
+                o,
+                "--out",
+                o,
+                "--iters",
+                "20",
+                "--pose-start",
+                "20",
+            ],
+            "--pose-start 20: the training has 20 steps",
+        ),
     ] {
         let out = nirf(&args);
         assert!(!out.status.success(), "{args:?} was accepted");
