@@ -87,7 +87,12 @@ enum Command {
     Bench(bench::BenchCommand),
 }
 
+/// mimalloc, for the tensors training and rendering allocate ([`nirf_allocator`]).
+#[global_allocator]
+static ALLOCATOR: nirf_allocator::Allocator = nirf_allocator::Allocator;
+
 fn main() -> anyhow::Result<()> {
+    nirf_allocator::configure();
     let cli = Cli::parse();
     nirf_telemetry::init_logs(nirf_telemetry::LogFormat::json_if(cli.log_json));
     match cli.command {

@@ -148,6 +148,13 @@ struct TrainReport {
     /// Of `seconds`, the time spent placing the held-out frames after training (their fit,
     /// registration and loss checks).
     heldout_pose_seconds: f64,
+    /// How consistently the poses tilt the sensor: the median, over the frames, of how far
+    /// each frame's rotation error about the screen's two axes lies from the frames' mean
+    /// error, milliradians. This is what places the panel's lobe: a common error turns the
+    /// whole field and harms nothing, the spread blurs the lobe's spots and streaks.
+    tilt_spread_mrad: Option<f64>,
+    /// The same spread with the poses as found, before refinement.
+    tilt_spread_unrefined_mrad: Option<f64>,
     checkpoint: String,
 }
 
@@ -318,6 +325,12 @@ pub fn run_train(args: TrainArgs) -> anyhow::Result<()> {
         pose_correction_median_mm: corrections.map(|c| c.1),
         heldout_pose_fits: heldout_fits,
         heldout_pose_seconds,
+        tilt_spread_mrad: truth
+            .as_ref()
+            .and_then(|t| tilt_spread(&data.slab, &data.poses, t)),
+        tilt_spread_unrefined_mrad: truth
+            .as_ref()
+            .and_then(|t| tilt_spread(&data.slab, &unrefined_poses, t)),
         checkpoint: args.out.display().to_string(),
     };
     if args.json {
@@ -394,6 +407,35 @@ fn reprojection_spread(
         .collect();
     r.sort_by(f64::total_cmp);
     Some(r[r.len() / 2])
+}
+
+/// The median, over the frames, of how far each frame's rotation error (against the
+/// truth's pose, as a rotation vector in `slab`'s local frame) about the screen's x and y
+/// axes lies from the mean error, milliradians; `None` without matching truth poses.
+fn tilt_spread(
+    slab: &nirf_field::ScreenSlab,
+    poses: &[nirf_tof::Pose],
+    truth: &Truth,
+) -> Option<f64> {
+    if poses.len() != truth.true_poses.len() || poses.is_empty() {
+        return None;
+    }
+    let to_local = slab.local_to_world.isometry().rotation.inverse();
+    let errors: Vec<nalgebra::Vector3<f64>> = poses
+        .iter()
+        .zip(&truth.true_poses)
+        .map(|(p, t)| {
+            let e = p.isometry().rotation * t.pose.isometry().rotation.inverse();
+            to_local * e.scaled_axis()
+        })
+        .collect();
+    let mean = errors.iter().sum::<nalgebra::Vector3<f64>>() / errors.len() as f64;
+    let mut d: Vec<f64> = errors
+        .iter()
+        .map(|e| 1e3 * (e.x - mean.x).hypot(e.y - mean.y))
+        .collect();
+    d.sort_by(f64::total_cmp);
+    Some(d[d.len() / 2])
 }
 
 /// Arguments of `nirf render`.

@@ -15,8 +15,13 @@ struct Cli {
     log_json: bool,
 }
 
+/// mimalloc, for the tensors training and rendering allocate ([`nirf_allocator`]).
+#[global_allocator]
+static ALLOCATOR: nirf_allocator::Allocator = nirf_allocator::Allocator;
+
 #[tokio::main]
 async fn main() -> anyhow::Result<()> {
+    nirf_allocator::configure();
     let cli = Cli::parse();
     init_logs(LogFormat::json_if(cli.log_json));
     nirf_worker::cli::run(cli.worker).await
