@@ -2,11 +2,12 @@
 //!
 //! Training and rendering on the CPU allocate and free tensors of several megabytes for
 //! every operation. glibc's malloc hands blocks that large back to the system when they are
-//! freed and faults fresh pages in for the next one; on flex that was a third of a training
-//! step (Fold4, 2048 rays of 64 samples: 744 ms a step with glibc's malloc, 456 ms with
-//! this allocator; `nirf bench train`). mimalloc keeps freed memory for reuse, and
-//! [`configure`] makes it wait a second, not its default 10 ms, before handing unused
-//! memory back: long enough to span a step, short enough that an idle worker shrinks.
+//! freed and faults fresh pages in for the next one: page faults and page clearing were a
+//! quarter of a training step's profile on flex. mimalloc keeps freed memory for reuse, and
+//! [`configure`] makes it wait a second, not its default 10 ms, before handing unused memory
+//! back: long enough to span a step, short enough that an idle worker shrinks. Fold4, 2048
+//! rays of 64 samples (`nirf bench train`): 744 ms a step with glibc's malloc, 538 ms with
+//! mimalloc's defaults, 419 ms with this delay.
 //!
 //! Layout (one module):
 //! - [`Allocator`]: the allocator, for `#[global_allocator]` in each binary;

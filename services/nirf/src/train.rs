@@ -150,8 +150,8 @@ struct TrainReport {
     heldout_pose_seconds: f64,
     /// How consistently the poses tilt the sensor: the median, over the frames, of how far
     /// each frame's rotation error about the screen's two axes lies from the frames' mean
-    /// error, milliradians. This is what places the panel's lobe: a common error turns the
-    /// whole field and harms nothing, the spread blurs the lobe's spots and streaks.
+    /// error, milliradians. A common error turns the whole field and harms nothing; the
+    /// spread moves each frame's view of the shared lobe, blurring its spots and streaks.
     tilt_spread_mrad: Option<f64>,
     /// The same spread with the poses as found, before refinement.
     tilt_spread_unrefined_mrad: Option<f64>,
