@@ -2,8 +2,8 @@
 //!
 //! Training and rendering on the CPU allocate and free tensors of several megabytes for
 //! every operation. glibc's malloc hands blocks that large back to the system when they are
-//! freed and faults fresh pages in for the next one: page faults and page clearing were a
-//! quarter of a training step's profile on flex. mimalloc keeps freed memory for reuse, and
+//! freed and faults fresh pages in for the next one: page faults, page clearing and
+//! unmapping were a fifth of a training step's profile on flex. mimalloc keeps freed memory for reuse, and
 //! [`configure`] makes it wait a second, not its default 10 ms, before handing unused memory
 //! back: long enough to span a step, short enough that an idle worker shrinks. Fold4, 2048
 //! rays of 64 samples (`nirf bench train`): 744 ms a step with glibc's malloc, 538 ms with
