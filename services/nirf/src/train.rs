@@ -393,15 +393,20 @@ fn reprojection_spread(
             Some((a.0 - b.0, a.1 - b.1))
         })
         .collect();
-    if d.is_empty() {
+    median_spread(&d)
+}
+
+/// The median distance of `points` from their mean; `None` for no points.
+fn median_spread(points: &[(f64, f64)]) -> Option<f64> {
+    if points.is_empty() {
         return None;
     }
-    let n = d.len() as f64;
+    let n = points.len() as f64;
     let mean = (
-        d.iter().map(|x| x.0).sum::<f64>() / n,
-        d.iter().map(|x| x.1).sum::<f64>() / n,
+        points.iter().map(|x| x.0).sum::<f64>() / n,
+        points.iter().map(|x| x.1).sum::<f64>() / n,
     );
-    let mut r: Vec<f64> = d
+    let mut r: Vec<f64> = points
         .iter()
         .map(|x| (x.0 - mean.0).hypot(x.1 - mean.1))
         .collect();
@@ -417,25 +422,20 @@ fn tilt_spread(
     poses: &[nirf_tof::Pose],
     truth: &Truth,
 ) -> Option<f64> {
-    if poses.len() != truth.true_poses.len() || poses.is_empty() {
+    if poses.len() != truth.true_poses.len() {
         return None;
     }
     let to_local = slab.local_to_world.isometry().rotation.inverse();
-    let errors: Vec<nalgebra::Vector3<f64>> = poses
+    let errors: Vec<(f64, f64)> = poses
         .iter()
         .zip(&truth.true_poses)
         .map(|(p, t)| {
             let e = p.isometry().rotation * t.pose.isometry().rotation.inverse();
-            to_local * e.scaled_axis()
+            let e = to_local * e.scaled_axis();
+            (1e3 * e.x, 1e3 * e.y)
         })
         .collect();
-    let mean = errors.iter().sum::<nalgebra::Vector3<f64>>() / errors.len() as f64;
-    let mut d: Vec<f64> = errors
-        .iter()
-        .map(|e| 1e3 * (e.x - mean.x).hypot(e.y - mean.y))
-        .collect();
-    d.sort_by(f64::total_cmp);
-    Some(d[d.len() / 2])
+    median_spread(&errors)
 }
 
 /// Arguments of `nirf render`.
@@ -519,4 +519,21 @@ pub fn run_render(args: RenderArgs) -> anyhow::Result<()> {
         args.out.display()
     );
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::median_spread;
+
+    #[test]
+    fn the_spread_is_the_median_distance_from_the_mean_and_a_common_shift_is_none_of_it() {
+        // Mean (2, 1); distances sqrt(5), 1 and 2: the median is 2.
+        let points = [(0.0, 0.0), (2.0, 2.0), (4.0, 1.0)];
+        let spread = median_spread(&points).expect("points");
+        assert!((spread - 2.0).abs() < 1e-12, "{spread}");
+        let shifted: Vec<(f64, f64)> = points.iter().map(|p| (p.0 + 7.0, p.1 - 3.0)).collect();
+        let moved = median_spread(&shifted).expect("points");
+        assert!((moved - spread).abs() < 1e-9, "{moved} against {spread}");
+        assert_eq!(median_spread(&[]), None);
+    }
 }
