@@ -66,8 +66,8 @@ pub struct TrainArgs {
     #[arg(long, default_value_t = PoseRefineConfig::default().learning_rate)]
     pose_lr: f64,
     /// The step at which pose refinement starts (default: a quarter of the steps, at most
-    /// 150).
-    #[arg(long)]
+    /// 150). Meaningless without refinement, so refused with `--no-pose-refinement`.
+    #[arg(long, conflicts_with = "no_pose_refinement")]
     pose_start: Option<usize>,
     /// Steps of the held-out frames' pose fit, with the field frozen (0: they keep their
     /// poses as found).

@@ -163,6 +163,18 @@ fn bad_arguments_and_bundles_are_named() {
             ],
             "--pose-start 20: the training has 20 steps",
         ),
+        (
+            vec![
+                "train",
+                o,
+                "--out",
+                o,
+                "--pose-start",
+                "5",
+                "--no-pose-refinement",
+            ],
+            "'--pose-start <POSE_START>' cannot be used with '--no-pose-refinement'",
+        ),
     ] {
         let out = nirf(&args);
         assert!(!out.status.success(), "{args:?} was accepted");
