@@ -253,10 +253,19 @@ pub struct SampleOutputs {
 impl NirfField {
     /// Decodes interpolated features.
     ///
-    /// - `features`: `[n, features]`, channel 0 raw opacity;
-    /// - `dirs`: `[n, dir_encoding_len]`;
-    /// - `codes`: `[n, time_code]`;
+    /// - `features`: `[r * s, features]`, channel 0 raw opacity, `s` samples of each of `r`
+    ///   rays, ray by ray;
+    /// - `dirs`: each ray's direction encoding, `[r, dir_encoding_len]`;
+    /// - `codes`: each ray's time code, `[r, time_code]`;
     /// - `sigma_scale`: opacity of raw value `softplus(x) = 1`, 1/m.
+    ///
+    /// Both MLPs' first layers are linear in the concatenation of features, direction and
+    /// code, and a ray's samples share its direction and code: so those parts of the first
+    /// layers are computed once per ray and added to each sample's feature part, which is
+    /// one product for both MLPs. The two output layers are one product too, through a
+    /// block-diagonal weight. This is the same function as the two MLPs applied to each
+    /// sample's whole input, at under a third of the multiply-adds per sample (with the
+    /// default widths, 640 against 2144).
     pub fn decode(
         &self,
         features: Tensor<2>,
@@ -265,28 +274,77 @@ impl NirfField {
         sigma_scale: f64,
     ) -> SampleOutputs {
         let [n, c] = features.dims();
-        let sigma = activation::softplus(features.clone().slice([0..n, 0..1]), 1.0)
+        let [r, e] = dirs.dims();
+        let tc = codes.dims()[1];
+        let s = n / r.max(1);
+        let f = c - 1;
+        let sigma = activation::softplus(features.clone().narrow(1, 0, 1), 1.0)
             .mul_scalar(sigma_scale)
             .reshape([n]);
-        let rest = features.slice([0..n, 1..c]);
-        let x_static = Tensor::cat(vec![rest.clone(), dirs.clone()], 1);
-        let l_static = activation::softplus(
-            self.static_out
-                .forward(activation::relu(self.static_hidden.forward(x_static))),
-            1.0,
-        )
-        .reshape([n]);
-        let x_dyn = Tensor::cat(vec![rest, dirs, codes], 1);
-        let out = self
-            .dyn_out
-            .forward(activation::relu(self.dyn_hidden.forward(x_dyn)));
-        let l_dyn = activation::softplus(out.clone().slice([0..n, 0..1]), 1.0).reshape([n]);
-        let blend = activation::sigmoid(out.slice([0..n, 1..2])).reshape([n]);
+        let rest = features.narrow(1, 1, f);
+        let w_static = self.static_hidden.weight.val();
+        let w_dyn = self.dyn_hidden.weight.val();
+        let h = w_static.dims()[1];
+        // Per sample: the features' part of both first layers, `[n, 2h]`.
+        let w_features = Tensor::cat(
+            vec![
+                w_static.clone().narrow(0, 0, f),
+                w_dyn.clone().narrow(0, 0, f),
+            ],
+            1,
+        );
+        let per_sample = rest.matmul(w_features);
+        // Per ray: the direction's (and for the dynamic MLP the code's) part and the biases,
+        // `[r, 2h]`.
+        let ray_static = with_bias(
+            dirs.clone().matmul(w_static.narrow(0, f, e)),
+            &self.static_hidden,
+        );
+        let ray_dyn = with_bias(
+            dirs.matmul(w_dyn.clone().narrow(0, f, e)) + codes.matmul(w_dyn.narrow(0, f + e, tc)),
+            &self.dyn_hidden,
+        );
+        let per_ray = Tensor::cat(vec![ray_static, ray_dyn], 1);
+        let hidden =
+            activation::relu(per_sample.reshape([r, s, 2 * h]) + per_ray.unsqueeze_dim::<3>(1))
+                .reshape([n, 2 * h]);
+        // Both output layers at once: `[2h, 3]`, static reflectance from the first `h`
+        // hidden units, the dynamic reflectance and blend from the other `h`.
+        let device = hidden.device();
+        let out_static = self.static_out.weight.val();
+        let out_dyn = self.dyn_out.weight.val();
+        let w_out = Tensor::cat(
+            vec![
+                Tensor::cat(vec![out_static, Tensor::zeros([h, 2], &device)], 1),
+                Tensor::cat(vec![Tensor::zeros([h, 1], &device), out_dyn], 1),
+            ],
+            0,
+        );
+        let bias = |layer: &Linear, len: usize| {
+            layer
+                .bias
+                .as_ref()
+                .map_or_else(|| Tensor::zeros([len], &device), |b| b.val())
+        };
+        let out = hidden.matmul(w_out)
+            + Tensor::cat(vec![bias(&self.static_out, 1), bias(&self.dyn_out, 2)], 0)
+                .unsqueeze_dim(0);
+        let l_static = activation::softplus(out.clone().narrow(1, 0, 1), 1.0).reshape([n]);
+        let l_dyn = activation::softplus(out.clone().narrow(1, 1, 1), 1.0).reshape([n]);
+        let blend = activation::sigmoid(out.narrow(1, 2, 1)).reshape([n]);
         let reflectance = l_static.clone() + (l_dyn - l_static) * blend.clone();
         SampleOutputs {
             sigma,
             reflectance,
             blend,
         }
+    }
+}
+
+/// `x` (`[r, out]`) plus `layer`'s bias, if it has one.
+fn with_bias(x: Tensor<2>, layer: &Linear) -> Tensor<2> {
+    match &layer.bias {
+        Some(bias) => x + bias.val().unsqueeze_dim(0),
+        None => x,
     }
 }

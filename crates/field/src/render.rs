@@ -289,7 +289,7 @@ pub fn render_shifted(
         ),
         None => (looked_up, None),
     };
-    // View directions and time codes, per ray, repeated per sample.
+    // View directions and time codes, per ray (the decoder adds them to each sample).
     let e = config.dir_encoding_len();
     let mut enc = Vec::with_capacity(r * e);
     for i in 0..r {
@@ -298,17 +298,9 @@ pub fn render_shifted(
             &mut enc,
         );
     }
-    let dirs = Tensor::<2>::from_data(TensorData::new(enc, [r, e]), device)
-        .unsqueeze_dim::<3>(1)
-        .repeat_dim(1, s)
-        .reshape([n, e]);
+    let dirs = Tensor::<2>::from_data(TensorData::new(enc, [r, e]), device);
     let frames = Tensor::<1, Int>::from_data(TensorData::new(rays.frame.clone(), [r]), device);
     let codes = field.time_codes.val().select(0, frames);
-    let tc = config.time_code;
-    let codes = codes
-        .unsqueeze_dim::<3>(1)
-        .repeat_dim(1, s)
-        .reshape([n, tc]);
     let out = field.decode(features, dirs, codes, sampling.sigma_scale);
     let sigma = out.sigma.reshape([r, s]);
     let mut reflectance = out.reflectance.reshape([r, s]);
