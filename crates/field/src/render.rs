@@ -13,6 +13,7 @@ use burn::prelude::*;
 use burn::tensor::{TensorData, activation};
 use nirf_tof::phasor::SPEED_OF_LIGHT_M_S;
 use nirf_tof::seeded_rng::SeededRng;
+use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use crate::model::{FieldConfig, NirfField};
@@ -215,52 +216,22 @@ pub fn render_shifted(
             (o.into(), d.into())
         }
     };
-    let [nx, ny, nz] = config.grid;
-    let mut corner_index = Vec::with_capacity(n * 8);
-    let mut corner_weight = Vec::with_capacity(n * 8);
-    // With a shift: each sample's fractional grid coordinates, its position, and per axis
-    // 1 / cell where the coordinate was not clamped (0 where it was: no gradient there).
+    // Each sample's grid corners, on both cores: blocks of rays in order.
     let shifted = shift.is_some();
-    let mut fracs = Vec::with_capacity(if shifted { n * 3 } else { 0 });
-    let mut positions = Vec::with_capacity(if shifted { n * 3 } else { 0 });
-    let mut inv_cell = Vec::with_capacity(if shifted { n * 3 } else { 0 });
-    for i in 0..r {
-        let o = &origins[3 * i..3 * i + 3];
-        let d = &ray_dirs[3 * i..3 * i + 3];
-        for k in 0..s {
-            let tk = t[i * s + k];
-            let mut base = [0usize; 3];
-            let mut frac = [0f32; 3];
-            for a in 0..3 {
-                let pf = o[a] + d[a] * tk;
-                let p = f64::from(pf);
-                let raw = (p - grid.min[a]) / grid.cell[a] - 0.5;
-                let g = raw.clamp(0.0, (config.grid[a] - 1) as f64 - 1e-4);
-                let b = (g.floor() as usize).min(config.grid[a] - 2);
-                base[a] = b;
-                frac[a] = (g - b as f64) as f32;
-                if shifted {
-                    fracs.push(frac[a]);
-                    positions.push(pf);
-                    inv_cell.push(if raw == g {
-                        (1.0 / grid.cell[a]) as f32
-                    } else {
-                        0.0
-                    });
-                }
-            }
-            for corner in 0..8 {
-                let (cx, cy, cz) = (corner & 1, (corner >> 1) & 1, (corner >> 2) & 1);
-                let idx = (base[0] + cx) + nx * ((base[1] + cy) + ny * (base[2] + cz));
-                debug_assert!(idx < nx * ny * nz);
-                let w = |f: f32, c: usize| if c == 1 { f } else { 1.0 - f };
-                corner_index.push(idx as i64);
-                if !shifted {
-                    corner_weight.push(w(frac[0], cx) * w(frac[1], cy) * w(frac[2], cz));
-                }
-            }
-        }
-    }
+    let blocks: Vec<SampleCorners> = (0..r.div_ceil(CORNER_BLOCK_RAYS))
+        .into_par_iter()
+        .map(|b| {
+            let rays = b * CORNER_BLOCK_RAYS..((b + 1) * CORNER_BLOCK_RAYS).min(r);
+            SampleCorners::of(rays, &origins, &ray_dirs, &t, s, config, grid, shifted)
+        })
+        .collect();
+    let SampleCorners {
+        index: corner_index,
+        weight: corner_weight,
+        fracs,
+        positions,
+        inv_cell,
+    } = SampleCorners::joined(blocks);
     // The shifted rays as tensors, for the grid's and the lobe's weights.
     let moved = shift.map(|sh| shifted_rays(sh, rays, device));
     let weight = match &moved {
@@ -378,15 +349,14 @@ pub fn render_shifted(
     let transmittance = tau_before.neg().exp();
     let alpha = optical.neg().exp().neg().add_scalar(1.0);
     let k_phase = 4.0 * std::f64::consts::PI * sampling.modulation_hz / SPEED_OF_LIGHT_M_S;
-    let mut cos = Vec::with_capacity(n);
-    let mut sin = Vec::with_capacity(n);
-    let mut inv_t2 = Vec::with_capacity(n);
-    for &tk in &t {
-        let phi = k_phase * f64::from(tk);
-        cos.push(phi.cos() as f32);
-        sin.push(phi.sin() as f32);
-        inv_t2.push(1.0 / (tk * tk).max(1e-6));
-    }
+    let (cos, sin): (Vec<f32>, Vec<f32>) = t
+        .par_iter()
+        .map(|&tk| {
+            let (sin, cos) = (k_phase * f64::from(tk)).sin_cos();
+            (cos as f32, sin as f32)
+        })
+        .unzip();
+    let inv_t2: Vec<f32> = t.par_iter().map(|&tk| 1.0 / (tk * tk).max(1e-6)).collect();
     let t_tensor = Tensor::<2>::from_data(TensorData::new(t, [r, s]), device);
     let inv_t2 = Tensor::<2>::from_data(TensorData::new(inv_t2, [r, s]), device);
     let cos = Tensor::<2>::from_data(TensorData::new(cos, [r, s]), device);
@@ -488,4 +458,104 @@ fn shifted_corner_weights(
     weight
         .unwrap_or_else(|| Tensor::ones([n, 8], device))
         .reshape([n, 8, 1])
+}
+
+/// Rays per block of [`SampleCorners::of`], the unit of the corner search's parallel work.
+const CORNER_BLOCK_RAYS: usize = 128;
+
+/// The grid corners of a run of rays' samples, as the renderer looks them up.
+#[derive(Debug, Default)]
+struct SampleCorners {
+    /// Each sample's 8 corner cells, corner `c` offset by bit `a` of `c` along axis `a`,
+    /// `[samples * 8]`.
+    index: Vec<i64>,
+    /// Their trilinear weights, `[samples * 8]` (unshifted rays only; shifted rays' weights
+    /// are tensors, from the three following).
+    weight: Vec<f32>,
+    /// Shifted rays: each sample's fractional position in its cell per axis, `[samples * 3]`.
+    fracs: Vec<f32>,
+    /// Shifted rays: each sample's position, `[samples * 3]`.
+    positions: Vec<f32>,
+    /// Shifted rays: per axis `1 / cell` where the coordinate was not clamped to the grid,
+    /// else 0 (no gradient there), `[samples * 3]`.
+    inv_cell: Vec<f32>,
+}
+
+impl SampleCorners {
+    /// The corners of the `s` samples at distances `t` (`[rays * s]`, all rays) of each ray
+    /// in `rays`, whose origins and directions are `origins` and `dirs` (`[rays * 3]`).
+    #[allow(clippy::too_many_arguments)]
+    fn of(
+        rays: std::ops::Range<usize>,
+        origins: &[f32],
+        dirs: &[f32],
+        t: &[f32],
+        s: usize,
+        config: &FieldConfig,
+        grid: &GridPlacement,
+        shifted: bool,
+    ) -> Self {
+        let [nx, ny, nz] = config.grid;
+        let n = rays.len() * s;
+        let per_axis = if shifted { n * 3 } else { 0 };
+        let mut out = Self {
+            index: Vec::with_capacity(n * 8),
+            weight: Vec::with_capacity(if shifted { 0 } else { n * 8 }),
+            fracs: Vec::with_capacity(per_axis),
+            positions: Vec::with_capacity(per_axis),
+            inv_cell: Vec::with_capacity(per_axis),
+        };
+        for i in rays {
+            let o = &origins[3 * i..3 * i + 3];
+            let d = &dirs[3 * i..3 * i + 3];
+            for &tk in &t[i * s..(i + 1) * s] {
+                let mut base = [0usize; 3];
+                let mut frac = [0f32; 3];
+                for a in 0..3 {
+                    let pf = o[a] + d[a] * tk;
+                    let p = f64::from(pf);
+                    let raw = (p - grid.min[a]) / grid.cell[a] - 0.5;
+                    let g = raw.clamp(0.0, (config.grid[a] - 1) as f64 - 1e-4);
+                    let b = (g.floor() as usize).min(config.grid[a] - 2);
+                    base[a] = b;
+                    frac[a] = (g - b as f64) as f32;
+                    if shifted {
+                        out.fracs.push(frac[a]);
+                        out.positions.push(pf);
+                        out.inv_cell.push(if raw == g {
+                            (1.0 / grid.cell[a]) as f32
+                        } else {
+                            0.0
+                        });
+                    }
+                }
+                for corner in 0..8 {
+                    let (cx, cy, cz) = (corner & 1, (corner >> 1) & 1, (corner >> 2) & 1);
+                    let idx = (base[0] + cx) + nx * ((base[1] + cy) + ny * (base[2] + cz));
+                    debug_assert!(idx < nx * ny * nz);
+                    let w = |f: f32, c: usize| if c == 1 { f } else { 1.0 - f };
+                    out.index.push(idx as i64);
+                    if !shifted {
+                        out.weight
+                            .push(w(frac[0], cx) * w(frac[1], cy) * w(frac[2], cz));
+                    }
+                }
+            }
+        }
+        out
+    }
+
+    /// Blocks of consecutive rays joined in order.
+    fn joined(blocks: Vec<Self>) -> Self {
+        let mut blocks = blocks.into_iter();
+        let mut out = blocks.next().unwrap_or_default();
+        for b in blocks {
+            out.index.extend_from_slice(&b.index);
+            out.weight.extend_from_slice(&b.weight);
+            out.fracs.extend_from_slice(&b.fracs);
+            out.positions.extend_from_slice(&b.positions);
+            out.inv_cell.extend_from_slice(&b.inv_cell);
+        }
+        out
+    }
 }

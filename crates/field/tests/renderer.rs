@@ -322,3 +322,80 @@ fn a_short_training_converges_predicts_an_unseen_view_and_finds_the_plane() {
         before - after_plane
     );
 }
+
+/// The renderer works on blocks of rays at once (the corner search in parallel, the
+/// decoder's per-ray terms): a batch must render every ray as that ray renders alone,
+/// moved by a shift or not, across several blocks.
+#[test]
+fn a_batch_renders_each_ray_as_it_renders_alone() {
+    use nirf_field::render::{RayShift, render_shifted};
+    let device = Device::flex();
+    let cfg = small_config(2);
+    let field = cfg.init(&device, 5);
+    let sampling = Sampling {
+        samples: 12,
+        sigma_scale: 300.0,
+        modulation_hz: F_MOD,
+    };
+    let rays = fan_of_rays(300);
+    let n = rays.len();
+    let host = |t: Tensor<1>| t.into_data().try_to_vec::<f32>().expect("f32");
+    let turns: Vec<f32> = (0..n * 3)
+        .map(|k| 1e-3 * ((k * 37 % 11) as f32 - 5.0))
+        .collect();
+    let moves: Vec<f32> = (0..n * 3)
+        .map(|k| 2e-4 * ((k * 13 % 7) as f32 - 3.0))
+        .collect();
+    let shift_of = |idx: &[usize]| {
+        let pick = |v: &[f32]| -> Vec<f32> {
+            idx.iter()
+                .flat_map(|&i| v[3 * i..3 * i + 3].to_vec())
+                .collect()
+        };
+        RayShift {
+            rotation: Tensor::from_data(TensorData::new(pick(&turns), [idx.len(), 3]), &device),
+            translation: Tensor::from_data(TensorData::new(pick(&moves), [idx.len(), 3]), &device),
+        }
+    };
+    let all: Vec<usize> = (0..n).collect();
+    for shifted in [false, true] {
+        let shift = shifted.then(|| shift_of(&all));
+        let batch = render_shifted(
+            &field,
+            &cfg,
+            &small_grid(),
+            &sampling,
+            &rays,
+            shift.as_ref(),
+            None,
+            &device,
+        );
+        let (p1, p2) = (host(batch.p1), host(batch.p2));
+        assert!(
+            p1.iter().any(|v| v.abs() > 1e-6),
+            "the batch renders something"
+        );
+        for i in [0, 1, 127, 128, 129, 255, 256, 299] {
+            let one = rays.select(&[i]);
+            let shift = shifted.then(|| shift_of(&[i]));
+            let alone = render_shifted(
+                &field,
+                &cfg,
+                &small_grid(),
+                &sampling,
+                &one,
+                shift.as_ref(),
+                None,
+                &device,
+            );
+            let (a1, a2) = (host(alone.p1)[0], host(alone.p2)[0]);
+            let scale = p1[i].abs().max(p2[i].abs()).max(1e-6);
+            assert!(
+                (a1 - p1[i]).abs() <= 1e-5 * scale && (a2 - p2[i]).abs() <= 1e-5 * scale,
+                "ray {i} (shifted: {shifted}): alone ({a1}, {a2}), in the batch ({}, {})",
+                p1[i],
+                p2[i]
+            );
+        }
+    }
+}
