@@ -41,6 +41,15 @@ pub struct BenchTrainArgs {
     /// Keep the poses as found instead of refining them.
     #[arg(long)]
     no_pose_refinement: bool,
+    /// The step at which pose refinement starts (default: as `nirf train --iters N` starts
+    /// it, a quarter of `--iters`, at most 150; a benchmark stopped at step K therefore
+    /// trains as `nirf train --iters K` does only where both give the same start).
+    #[arg(long, conflicts_with = "no_pose_refinement")]
+    pose_start: Option<usize>,
+    /// Seed of initialisation and batches, as `nirf train --seed`: fields trained from
+    /// different seeds differ, and so do their held-out errors.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
     /// Go on to `--iters` after the target is reached.
     #[arg(long)]
     full: bool,
@@ -53,6 +62,12 @@ pub struct BenchTrainArgs {
 pub fn run(args: BenchTrainArgs) -> anyhow::Result<()> {
     if args.iters == 0 || args.every == 0 {
         bail!("--iters and --every must be at least 1");
+    }
+    if let Some(start) = args.pose_start.filter(|&k| k >= args.iters) {
+        bail!(
+            "--pose-start {start}: the benchmark has {} steps (--iters), so pose refinement would never start; use --no-pose-refinement to keep the poses as found",
+            args.iters
+        );
     }
     let total = Instant::now();
     let bundle = Bundle::open(&args.bundle)
@@ -74,6 +89,8 @@ pub fn run(args: BenchTrainArgs) -> anyhow::Result<()> {
         batch_rays: args.batch_rays,
         lr: args.lr,
         refine_poses: !args.no_pose_refinement,
+        pose_start: args.pose_start,
+        seed: args.seed,
         ..FitSettings::with_iters(args.iters)
     };
     let layout = FieldLayout::for_scan(&data, &settings.layout_config());
@@ -89,7 +106,7 @@ pub fn run(args: BenchTrainArgs) -> anyhow::Result<()> {
     );
     let inference = inference_device(&args.device)?;
     println!(
-        "nirf bench train: {}, {} frames ({} held out), {} training rays, grid {:?}, {} samples per ray, {} rays per step, device {}, {} threads",
+        "nirf bench train: {}, {} frames ({} held out), {} training rays, grid {:?}, {} samples per ray, {} rays per step, seed {}, device {}, {} threads",
         bundle.location(),
         data.frames.len(),
         data.heldout.len(),
@@ -97,6 +114,7 @@ pub fn run(args: BenchTrainArgs) -> anyhow::Result<()> {
         layout.field.grid,
         layout.sampling.samples,
         args.batch_rays,
+        args.seed,
         args.device,
         std::thread::available_parallelism().map_or(1, |n| n.get()),
     );

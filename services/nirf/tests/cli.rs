@@ -175,6 +175,10 @@ fn bad_arguments_and_bundles_are_named() {
             ],
             "'--pose-start <POSE_START>' cannot be used with '--no-pose-refinement'",
         ),
+        (
+            vec!["bench", "train", o, "--iters", "20", "--pose-start", "20"],
+            "--pose-start 20: the benchmark has 20 steps",
+        ),
     ] {
         let out = nirf(&args);
         assert!(!out.status.success(), "{args:?} was accepted");
