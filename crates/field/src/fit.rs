@@ -48,7 +48,7 @@ pub struct FitSettings {
     pub refine_poses: bool,
     /// Learning rate of the pose corrections (milliradians and millimetres per step).
     pub pose_lr: f64,
-    /// The step at which pose refinement starts; `None`: a quarter of the steps, at most
+    /// The step at which pose refinement starts; `None`: a third of the steps, at most
     /// [`PoseRefineConfig::default`]'s.
     pub pose_start: Option<usize>,
     /// Steps of the held-out frames' pose fit with the field frozen (0: they keep their
@@ -117,7 +117,7 @@ impl FitSettings {
             pose_refinement: self.refine_poses.then(|| PoseRefineConfig {
                 start: self
                     .pose_start
-                    .unwrap_or((self.iters / 4).min(PoseRefineConfig::default().start)),
+                    .unwrap_or((self.iters / 3).min(PoseRefineConfig::default().start)),
                 learning_rate: self.pose_lr,
                 heldout_steps: self.heldout_pose_steps,
                 heldout_registration: self.heldout_registration,
@@ -272,5 +272,31 @@ pub fn frames_and_poses(
                 other => other,
             })?;
         Ok((frames, poses, Some(report)))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::FitSettings;
+
+    fn start(settings: &FitSettings) -> Option<usize> {
+        settings.train_config().pose_refinement.map(|p| p.start)
+    }
+
+    #[test]
+    fn pose_refinement_starts_a_third_of_the_way_in_at_most_at_step_150() {
+        assert_eq!(start(&FitSettings::with_iters(300)), Some(100));
+        assert_eq!(start(&FitSettings::with_iters(60)), Some(20));
+        assert_eq!(start(&FitSettings::with_iters(1500)), Some(150));
+        let chosen = FitSettings {
+            pose_start: Some(40),
+            ..FitSettings::with_iters(300)
+        };
+        assert_eq!(start(&chosen), Some(40));
+        let kept = FitSettings {
+            refine_poses: false,
+            ..FitSettings::with_iters(300)
+        };
+        assert_eq!(start(&kept), None);
     }
 }

@@ -42,7 +42,7 @@ pub struct BenchTrainArgs {
     #[arg(long)]
     no_pose_refinement: bool,
     /// The step at which pose refinement starts (default: as `nirf train --iters N` starts
-    /// it, a quarter of `--iters`, at most 150; a benchmark stopped at step K therefore
+    /// it, a third of `--iters`, at most 150; a benchmark stopped at step K therefore
     /// trains as `nirf train --iters K` does only where both give the same start).
     #[arg(long, conflicts_with = "no_pose_refinement")]
     pose_start: Option<usize>,

@@ -65,7 +65,7 @@ pub struct TrainArgs {
     /// Learning rate of the pose corrections, milliradians and millimetres per step.
     #[arg(long, default_value_t = PoseRefineConfig::default().learning_rate)]
     pose_lr: f64,
-    /// The step at which pose refinement starts (default: a quarter of the steps, at most
+    /// The step at which pose refinement starts (default: a third of the steps, at most
     /// 150). Meaningless without refinement, so refused with `--no-pose-refinement`.
     #[arg(long, conflicts_with = "no_pose_refinement")]
     pose_start: Option<usize>,
