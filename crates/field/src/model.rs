@@ -285,6 +285,15 @@ impl NirfField {
         let w_static = self.static_hidden.weight.val();
         let w_dyn = self.dyn_hidden.weight.val();
         let h = w_static.dims()[1];
+        let device = rest.device();
+        // A layer's bias as a row to add, `[1, len]` (zeros for a layer without one).
+        let bias = |layer: &Linear, len: usize| {
+            layer
+                .bias
+                .as_ref()
+                .map_or_else(|| Tensor::zeros([len], &device), |b| b.val())
+                .unsqueeze_dim::<2>(0)
+        };
         // Per sample: the features' part of both first layers, `[n, 2h]`.
         let w_features = Tensor::cat(
             vec![
@@ -296,21 +305,17 @@ impl NirfField {
         let per_sample = rest.matmul(w_features);
         // Per ray: the direction's (and for the dynamic MLP the code's) part and the biases,
         // `[r, 2h]`.
-        let ray_static = with_bias(
-            dirs.clone().matmul(w_static.narrow(0, f, e)),
-            &self.static_hidden,
-        );
-        let ray_dyn = with_bias(
-            dirs.matmul(w_dyn.clone().narrow(0, f, e)) + codes.matmul(w_dyn.narrow(0, f + e, tc)),
-            &self.dyn_hidden,
-        );
+        let ray_static =
+            dirs.clone().matmul(w_static.narrow(0, f, e)) + bias(&self.static_hidden, h);
+        let ray_dyn = dirs.matmul(w_dyn.clone().narrow(0, f, e))
+            + codes.matmul(w_dyn.narrow(0, f + e, tc))
+            + bias(&self.dyn_hidden, h);
         let per_ray = Tensor::cat(vec![ray_static, ray_dyn], 1);
         let hidden =
             activation::relu(per_sample.reshape([r, s, 2 * h]) + per_ray.unsqueeze_dim::<3>(1))
                 .reshape([n, 2 * h]);
         // Both output layers at once: `[2h, 3]`, static reflectance from the first `h`
         // hidden units, the dynamic reflectance and blend from the other `h`.
-        let device = hidden.device();
         let out_static = self.static_out.weight.val();
         let out_dyn = self.dyn_out.weight.val();
         let w_out = Tensor::cat(
@@ -320,15 +325,8 @@ impl NirfField {
             ],
             0,
         );
-        let bias = |layer: &Linear, len: usize| {
-            layer
-                .bias
-                .as_ref()
-                .map_or_else(|| Tensor::zeros([len], &device), |b| b.val())
-        };
         let out = hidden.matmul(w_out)
-            + Tensor::cat(vec![bias(&self.static_out, 1), bias(&self.dyn_out, 2)], 0)
-                .unsqueeze_dim(0);
+            + Tensor::cat(vec![bias(&self.static_out, 1), bias(&self.dyn_out, 2)], 1);
         let l_static = activation::softplus(out.clone().narrow(1, 0, 1), 1.0).reshape([n]);
         let l_dyn = activation::softplus(out.clone().narrow(1, 1, 1), 1.0).reshape([n]);
         let blend = activation::sigmoid(out.narrow(1, 2, 1)).reshape([n]);
@@ -338,13 +336,5 @@ impl NirfField {
             reflectance,
             blend,
         }
-    }
-}
-
-/// `x` (`[r, out]`) plus `layer`'s bias, if it has one.
-fn with_bias(x: Tensor<2>, layer: &Linear) -> Tensor<2> {
-    match &layer.bias {
-        Some(bias) => x + bias.val().unsqueeze_dim(0),
-        None => x,
     }
 }

@@ -63,12 +63,7 @@ pub fn run(args: BenchTrainArgs) -> anyhow::Result<()> {
     if args.iters == 0 || args.every == 0 {
         bail!("--iters and --every must be at least 1");
     }
-    if let Some(start) = args.pose_start.filter(|&k| k >= args.iters) {
-        bail!(
-            "--pose-start {start}: the benchmark has {} steps (--iters), so pose refinement would never start; use --no-pose-refinement to keep the poses as found",
-            args.iters
-        );
-    }
+    crate::train::check_pose_start(args.pose_start, args.iters, "benchmark")?;
     let total = Instant::now();
     let bundle = Bundle::open(&args.bundle)
         .with_context(|| format!("opening bundle {}", args.bundle.display()))?;

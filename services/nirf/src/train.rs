@@ -190,14 +190,20 @@ pub fn fit(bundle: &Bundle, settings: &FitSettings) -> anyhow::Result<Fitted> {
     Ok(fitted)
 }
 
-/// Runs `nirf train`.
-pub fn run_train(args: TrainArgs) -> anyhow::Result<()> {
-    if let Some(start) = args.pose_start.filter(|&k| k >= args.iters) {
+/// Refuses a `--pose-start` at or beyond `--iters`, where refinement would never start
+/// (`run` names what has the steps: the training, the benchmark).
+pub fn check_pose_start(pose_start: Option<usize>, iters: usize, run: &str) -> anyhow::Result<()> {
+    if let Some(start) = pose_start.filter(|&k| k >= iters) {
         bail!(
-            "--pose-start {start}: the training has {} steps (--iters), so pose refinement would never start; use --no-pose-refinement to keep the poses as found",
-            args.iters
+            "--pose-start {start}: the {run} has {iters} steps (--iters), so pose refinement would never start; use --no-pose-refinement to keep the poses as found"
         );
     }
+    Ok(())
+}
+
+/// Runs `nirf train`.
+pub fn run_train(args: TrainArgs) -> anyhow::Result<()> {
+    check_pose_start(args.pose_start, args.iters, "training")?;
     let bundle = Bundle::open(&args.bundle)
         .with_context(|| format!("opening bundle {}", args.bundle.display()))?;
     let Fitted {
