@@ -5,6 +5,7 @@ use burn::prelude::Device;
 use nalgebra::Vector3;
 use nirf_field::NirfField;
 use nirf_field::checkpoint::CheckpointMeta;
+use nirf_field::host_render::{HostField, host_field};
 use nirf_field::query::{RayProfile, query_rays};
 use nirf_field::render::RayBatch;
 use nirf_field::scan::{heldout_frames, time_code_frame};
@@ -113,6 +114,8 @@ pub struct TrainedField<'a> {
     pub meta: &'a CheckpointMeta,
     /// The device it is on.
     pub device: &'a Device,
+    /// Its parameters on the host, which the ray queries render through.
+    host: HostField,
 }
 
 /// One traced ray of the fine stage.
@@ -128,18 +131,22 @@ pub struct RayVerdict {
     pub camera: bool,
 }
 
-impl TrainedField<'_> {
+impl<'a> TrainedField<'a> {
+    /// `field` with its checkpoint's description, on `device`; an error when the field's
+    /// parameters disagree with the shape the description gives.
+    pub fn new(field: &'a NirfField, meta: &'a CheckpointMeta, device: &'a Device) -> Result<Self> {
+        Ok(Self {
+            host: host_field(field, &meta.layout.field)?,
+            field,
+            meta,
+            device,
+        })
+    }
+
     /// The field along `rays` (in the slab's frame).
     pub fn query(&self, rays: &RayBatch) -> Vec<RayProfile> {
         let layout = &self.meta.layout;
-        query_rays(
-            self.field,
-            &layout.field,
-            &layout.grid,
-            &layout.sampling,
-            rays,
-            self.device,
-        )
+        query_rays(&self.host, &layout.grid, &layout.sampling, rays)
     }
 }
 

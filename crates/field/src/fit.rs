@@ -187,7 +187,7 @@ pub fn fit(
     );
     let mut last = f32::NAN;
     for step in 1..=settings.iters {
-        last = trainer.step(&set);
+        last = trainer.step(&set)?;
         on_step(step, last);
     }
     // The held-out frames' poses are fitted with the field frozen; every frame's rays then
@@ -195,7 +195,7 @@ pub fn fit(
     let unrefined_poses = data.poses.clone();
     let posed = Instant::now();
     let (data, heldout_fits) = if settings.refine_poses {
-        let refined = refined_poses(&trainer, &data, settings.seed);
+        let refined = refined_poses(&trainer, &data, settings.seed)?;
         (data.with_poses(refined.poses), refined.heldout)
     } else {
         (data, Vec::new())

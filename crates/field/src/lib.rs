@@ -18,6 +18,8 @@
 //! - [`pose_refine`]: per-frame se(3) pose corrections trained with the field;
 //! - [`pose_register`]: frames registered against a frozen field by Gauss-Newton;
 //! - [`render`]: rays through the field composited into phase outputs;
+//! - [`host_render`]: a field read to the fused host renderer (`nirf-raymarch`), for renders
+//!   that need no gradient;
 //! - [`training`]: the loss and the optimiser loop;
 //! - [`fit`]: a bundle to a trained field in one call (what the CLI and the worker share);
 //! - [`query`]: the field along any ray, for the detector;
@@ -34,6 +36,7 @@ pub mod density;
 pub mod device;
 pub mod error;
 pub mod fit;
+pub mod host_render;
 pub mod model;
 pub mod outline_align;
 pub mod outline_depth;

@@ -21,8 +21,11 @@ use burn::module::{Module, Param};
 use burn::nn::{Linear, LinearConfig};
 use burn::prelude::*;
 use burn::tensor::{TensorData, activation};
+use nirf_raymarch::direction;
 use nirf_tof::seeded_rng::SeededRng;
 use serde::{Deserialize, Serialize};
+
+pub use nirf_raymarch::LobeConfig;
 
 /// The field's shape.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -49,58 +52,6 @@ pub struct FieldConfig {
     pub lobe: Option<LobeConfig>,
 }
 
-/// The shared specular lobe's grid over the view direction's slopes `(-d_x / d_z, -d_y /
-/// d_z)` in the slab's frame (0 is head-on).
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-pub struct LobeConfig {
-    /// Cells along each slope axis (at least 2).
-    pub cells: usize,
-    /// The grid spans slopes in `[-max_slope, max_slope]` on both axes; beyond, the lobe is
-    /// its edge value.
-    pub max_slope: f64,
-}
-
-impl LobeConfig {
-    /// Width of a cell in slope.
-    pub fn step(&self) -> f64 {
-        2.0 * self.max_slope / (self.cells.max(2) - 1) as f64
-    }
-
-    /// Where `slope` falls on the grid: per axis the lower cell, the fraction towards the
-    /// next, and whether the slope is inside the grid (beyond it the lobe is its edge value
-    /// and does not change with the slope).
-    pub fn cell_of(&self, slope: [f32; 2]) -> ([usize; 2], [f32; 2], [bool; 2]) {
-        let n = self.cells.max(2);
-        let step = self.step();
-        let mut base = [0usize; 2];
-        let mut frac = [0f32; 2];
-        let mut inside = [false; 2];
-        for a in 0..2 {
-            let raw = (f64::from(slope[a]) + self.max_slope) / step;
-            let g = raw.clamp(0.0, (n - 1) as f64 - 1e-6);
-            let b = (g.floor() as usize).min(n - 2);
-            base[a] = b;
-            frac[a] = (g - b as f64) as f32;
-            inside[a] = raw == g;
-        }
-        (base, frac, inside)
-    }
-
-    /// The four cells around `slope` and their bilinear weights, in the order (0, 0),
-    /// (1, 0), (0, 1), (1, 1) of the corners' offsets along x and y.
-    pub fn corners(&self, slope: [f32; 2]) -> [(usize, f32); 4] {
-        let n = self.cells.max(2);
-        let (base, frac, _) = self.cell_of(slope);
-        let idx = |i: usize, j: usize| (base[0] + i) + n * (base[1] + j);
-        [
-            (idx(0, 0), (1.0 - frac[0]) * (1.0 - frac[1])),
-            (idx(1, 0), frac[0] * (1.0 - frac[1])),
-            (idx(0, 1), (1.0 - frac[0]) * frac[1]),
-            (idx(1, 1), frac[0] * frac[1]),
-        ]
-    }
-}
-
 /// A partially opaque sheet the density grid starts with: the screen's surface found in the
 /// data. Without it a textureless screen has no preferred depth (every view sees the same
 /// image whatever the opacity's profile along z, and 1 cm moves the phase by only 0.005 rad).
@@ -119,33 +70,21 @@ impl FieldConfig {
     }
 
     /// Length of the view-direction encoding: the direction itself, then `sin` and `cos` of
-    /// each slope at each octave.
+    /// each slope at each octave ([`direction::encoding_len`]).
     pub fn dir_encoding_len(&self) -> usize {
-        3 + 4 * self.dir_octaves
+        direction::encoding_len(self.dir_octaves)
     }
 
     /// The direction encoding of a unit local-frame direction `d` (pointing from the sensor
-    /// into the scene). Slopes are those of `-d` against the screen normal, as the specular
-    /// lobes of the screen are shaped in them.
+    /// into the scene), appended to `out` ([`direction::encode`]).
     pub fn encode_dir(&self, d: [f32; 3], out: &mut Vec<f32>) {
-        out.extend_from_slice(&d);
-        let [ax, ay] = Self::slopes(d);
-        for k in 0..self.dir_octaves {
-            let f = std::f32::consts::PI * (1u32 << k) as f32;
-            out.extend_from_slice(&[
-                (f * ax).sin(),
-                (f * ax).cos(),
-                (f * ay).sin(),
-                (f * ay).cos(),
-            ]);
-        }
+        direction::encode(d, self.dir_octaves, out);
     }
 
     /// The slopes of a unit local-frame direction `d` against the screen's normal, as
-    /// [`Self::encode_dir`] and the lobe take them.
+    /// [`Self::encode_dir`] and the lobe take them ([`direction::slopes`]).
     pub fn slopes(d: [f32; 3]) -> [f32; 2] {
-        let cz = d[2].abs().max(0.05);
-        [-d[0] / cz, -d[1] / cz]
+        direction::slopes(d)
     }
 
     /// Builds a field with small random weights drawn from `seed` (the grid and time codes

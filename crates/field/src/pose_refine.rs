@@ -19,6 +19,7 @@ use nirf_tof::Pose;
 use nirf_tof::seeded_rng::SeededRng;
 use serde::{Deserialize, Serialize};
 
+use crate::error::Result;
 use crate::pose_register::{
     RegisterConfig, mean_row_losses, per_ray, ray_rows, ray_weights, register_frozen,
     registration_set, render_offsets,
@@ -190,18 +191,25 @@ pub fn fit_frozen(
 /// Each row's mean data loss over its rays of `set` (ray `i` belongs to row `rows[i]`, of
 /// `offsets.len()`), with that row's correction `offsets[row]` applied, through `trainer`'s
 /// field. Samples sit at their bins' centres, so that two sets of corrections are compared
-/// on the same samples. A row with no rays has a loss of zero.
+/// on the same samples. A row with no rays has a loss of zero. An error comes only from
+/// reading the field to the host.
 pub fn row_losses(
     trainer: &Trainer,
     set: &TrainingSet,
     rows: &[i64],
     offsets: &[PoseOffset],
-) -> Vec<f64> {
+) -> Result<Vec<f64>> {
     let row_of = ray_rows(set, rows, offsets.len());
-    let field = trainer.inference_field();
+    let field = trainer.host_field()?;
     let (p1, p2) = render_offsets(trainer, &field, &set.rays, &per_ray(&row_of, offsets));
     let weight = ray_weights(trainer, set, &row_of);
-    mean_row_losses(set, &row_of, &weight, (&p1, &p2), offsets.len())
+    Ok(mean_row_losses(
+        set,
+        &row_of,
+        &weight,
+        (&p1, &p2),
+        offsets.len(),
+    ))
 }
 
 /// How a held-out frame's fitted correction fared against its pose as found, measured by
@@ -234,14 +242,14 @@ pub struct RefinedPoses {
 /// pose as found unless the fitted one lowers its loss over all of its rays: a fit on a few
 /// dozen rays a step, or on a frame's few hundred sharpest, can drift along a direction the
 /// rest of the frame's measurement says is wrong. Without refinement the poses are
-/// `data`'s.
-pub fn refined_poses(trainer: &Trainer, data: &ScanData, seed: u64) -> RefinedPoses {
+/// `data`'s. An error comes only from reading the field to the host.
+pub fn refined_poses(trainer: &Trainer, data: &ScanData, seed: u64) -> Result<RefinedPoses> {
     let (Some(offsets), Some(config)) = (trainer.pose_offsets(), trainer.config.pose_refinement)
     else {
-        return RefinedPoses {
+        return Ok(RefinedPoses {
             poses: data.poses.clone(),
             heldout: Vec::new(),
-        };
+        });
     };
     let mut poses: Vec<Pose> = data
         .poses
@@ -278,11 +286,11 @@ pub fn refined_poses(trainer: &Trainer, data: &ScanData, seed: u64) -> RefinedPo
             &chosen_rows,
             &fitted,
             &config.heldout_registration,
-        )
+        )?
         .offsets;
     }
-    let found = row_losses(trainer, &set, &rows, &vec![[0.0; 6]; data.heldout.len()]);
-    let after = row_losses(trainer, &set, &rows, &fitted);
+    let found = row_losses(trainer, &set, &rows, &vec![[0.0; 6]; data.heldout.len()])?;
+    let after = row_losses(trainer, &set, &rows, &fitted)?;
     let mut heldout = Vec::new();
     for (row, (&k, o)) in data.heldout.iter().zip(&fitted).enumerate() {
         if data.frames.get(k).is_none_or(|f| f.rays.is_empty()) {
@@ -299,5 +307,5 @@ pub fn refined_poses(trainer: &Trainer, data: &ScanData, seed: u64) -> RefinedPo
             kept,
         });
     }
-    RefinedPoses { poses, heldout }
+    Ok(RefinedPoses { poses, heldout })
 }

@@ -14,16 +14,16 @@
 //! [`crate::pose_refine::refined_poses`] registers the held-out frames this way after their
 //! fit. Training frames are not registered during training: on a streak panel that lowered
 //! their own error but not the held-out frames', as the field then follows the registered
-//! poses (and each registration of a hundred frames costs about a hundred training steps).
+//! poses (and a registration of a hundred frames, on the host renderer, costs about forty
+//! training steps).
 
-use burn::prelude::*;
-use burn::tensor::TensorData;
 use nalgebra::{Matrix6, Vector6};
 use serde::{Deserialize, Serialize};
 
-use crate::model::NirfField;
+use crate::error::Result;
+use crate::host_render::{HostField, RayOffset, ray_offset};
 use crate::pose_refine::PoseOffset;
-use crate::render::{RayBatch, RayShift};
+use crate::render::RayBatch;
 use crate::scan::{FrameRays, ScanData};
 use crate::training::{Trainer, TrainingSet};
 
@@ -98,45 +98,26 @@ pub fn informative_rays(frame: &FrameRays, width: usize, floor: f64, n: usize) -
     chosen
 }
 
-/// Rays per chunk of a registration's renders.
-const CHUNK_RAYS: usize = 8192;
-
-/// Renders `rays` through `field` with ray `i` shifted by `per_ray[i]`, samples at their
-/// bins' centres; phase outputs in training units.
+/// Renders `rays` through `field` (on the host) with `trainer`'s layout and sampling, ray
+/// `i` shifted by `per_ray[i]`, samples at their bins' centres; phase outputs in training
+/// units.
 pub fn render_offsets(
     trainer: &Trainer,
-    field: &NirfField,
+    field: &HostField,
     rays: &RayBatch,
     per_ray: &[PoseOffset],
 ) -> (Vec<f32>, Vec<f32>) {
-    let device = field.lobe.val().device();
-    let host = |t: Tensor<1>| t.into_data().try_to_vec::<f32>().unwrap_or_default();
-    let (mut p1, mut p2) = (
-        Vec::with_capacity(rays.len()),
-        Vec::with_capacity(rays.len()),
+    let offsets: Vec<RayOffset> = (0..rays.len())
+        .map(|i| per_ray.get(i).map_or([0.0; 6], ray_offset))
+        .collect();
+    let out = field.render(
+        &trainer.grid,
+        &trainer.sampling,
+        rays,
+        Some(&offsets),
+        false,
     );
-    let all: Vec<usize> = (0..rays.len()).collect();
-    for chunk in all.chunks(CHUNK_RAYS) {
-        let batch = rays.select(chunk);
-        let (mut rotation, mut translation) = (
-            Vec::with_capacity(3 * chunk.len()),
-            Vec::with_capacity(3 * chunk.len()),
-        );
-        for &i in chunk {
-            let o = per_ray.get(i).copied().unwrap_or([0.0; 6]);
-            rotation.extend(o[..3].iter().map(|&v| v as f32));
-            translation.extend(o[3..].iter().map(|&v| v as f32));
-        }
-        let b = chunk.len();
-        let shift = RayShift {
-            rotation: Tensor::<2>::from_data(TensorData::new(rotation, [b, 3]), &device),
-            translation: Tensor::<2>::from_data(TensorData::new(translation, [b, 3]), &device),
-        };
-        let out = trainer.render_through(field, &batch, Some(&shift), None, &device);
-        p1.extend(host(out.p1));
-        p2.extend(host(out.p2));
-    }
-    (p1, p2)
+    (out.p1, out.p2)
 }
 
 /// Each ray's row among `n_rows` (`None` for a row out of range), over the rays of `set`
@@ -208,15 +189,16 @@ pub struct Registration {
 /// `rows[i]`, and row `r` starts from correction `start[r]`. Each iteration renders the
 /// rays at the current corrections and at six probes (one per parameter), solves each row's
 /// damped normal equations for a step, renders the stepped corrections, and keeps a row's
-/// step only where its loss fell (raising that row's damping where it did not).
+/// step only where its loss fell (raising that row's damping where it did not). An error
+/// comes only from reading the field to the host.
 pub fn register_frozen(
     trainer: &Trainer,
     set: &TrainingSet,
     rows: &[i64],
     start: &[PoseOffset],
     config: &RegisterConfig,
-) -> Registration {
-    let field = trainer.inference_field();
+) -> Result<Registration> {
+    let field = trainer.host_field()?;
     let n_rows = start.len();
     let row_of = ray_rows(set, rows, n_rows);
     let n = row_of.len();
@@ -318,11 +300,11 @@ pub fn register_frozen(
             }
         }
     }
-    Registration {
+    Ok(Registration {
         offsets: current,
         loss_before,
         loss_after: loss,
-    }
+    })
 }
 
 /// The rays of `frames` (indices into `data.frames`) that register them: each frame's

@@ -6,47 +6,25 @@
 
 use std::path::Path;
 
-use burn::prelude::*;
 use serde::Serialize;
 
 use crate::error::{FieldError, Result};
+use crate::host_render::{HostField, host_field};
 use crate::model::NirfField;
-use crate::render::{RayBatch, render};
+use crate::render::RayBatch;
 use crate::scan::{FieldLayout, ScanData};
 
-/// Rays rendered per chunk.
-const CHUNK: usize = 8192;
-
-/// Renders `rays` in chunks; returns phase outputs in counts.
+/// Renders `rays` through `field` (on the host) with `layout`'s grid and sampling;
+/// returns phase outputs in counts.
 pub fn render_counts(
-    field: &NirfField,
+    field: &HostField,
     layout: &FieldLayout,
     rays: &RayBatch,
     amplitude_ref: f32,
-    device: &Device,
 ) -> (Vec<f32>, Vec<f32>) {
-    let (mut p1, mut p2) = (
-        Vec::with_capacity(rays.len()),
-        Vec::with_capacity(rays.len()),
-    );
-    let all: Vec<usize> = (0..rays.len()).collect();
-    for chunk in all.chunks(CHUNK) {
-        let batch = rays.select(chunk);
-        // Only the phase outputs are read back, not every sample's opacity and reflectance.
-        let out = render(
-            field,
-            &layout.field,
-            &layout.grid,
-            &layout.sampling,
-            &batch,
-            None,
-            device,
-        );
-        let read = |t: Tensor<1>| t.into_data().try_to_vec::<f32>().unwrap_or_default();
-        p1.extend(read(out.p1).into_iter().map(|v| v * amplitude_ref));
-        p2.extend(read(out.p2).into_iter().map(|v| v * amplitude_ref));
-    }
-    (p1, p2)
+    let out = field.render(&layout.grid, &layout.sampling, rays, None, false);
+    let counts = |v: Vec<f32>| v.into_iter().map(|v| v * amplitude_ref).collect();
+    (counts(out.p1), counts(out.p2))
 }
 
 /// Relative errors on the scored frames' screen pixels: the held-out frames for
@@ -97,9 +75,8 @@ pub fn evaluate(
     layout: &FieldLayout,
     data: &ScanData,
     noise_free: Option<&Path>,
-    device: &Device,
 ) -> Result<Quality> {
-    evaluate_frames(field, layout, data, &data.heldout, noise_free, device)
+    evaluate_frames(field, layout, data, &data.heldout, noise_free)
 }
 
 /// The training frames scored beside the held-out ones: the one just before each held-out
@@ -124,8 +101,8 @@ pub fn evaluate_frames(
     data: &ScanData,
     frames: &[usize],
     noise_free: Option<&Path>,
-    device: &Device,
 ) -> Result<Quality> {
+    let field = host_field(field, &layout.field)?;
     let (mut err, mut meas, mut norm, mut pixels) = (0.0f64, 0.0f64, 0.0f64, 0usize);
     // (error, norm) over plain and bright pixels, split once the median is known.
     let mut scored: Vec<(f64, f64)> = Vec::new();
@@ -142,7 +119,7 @@ pub fn evaluate_frames(
             continue;
         }
         let (err0, meas0, norm0) = (err, meas, norm);
-        let (r1, r2) = render_counts(field, layout, &f.rays, data.amplitude_ref, device);
+        let (r1, r2) = render_counts(&field, layout, &f.rays, data.amplitude_ref);
         let truth: Option<Vec<f32>> = match noise_free {
             Some(dir) => {
                 let path = data.noise_free_file(dir, k);

@@ -1,9 +1,7 @@
 //! Ray queries for the detector: what the field holds along any ray.
 
-use burn::prelude::*;
-
-use crate::model::{FieldConfig, NirfField};
-use crate::render::{GridPlacement, RayBatch, Sampling, render};
+use crate::host_render::HostField;
+use crate::render::{GridPlacement, RayBatch, Sampling};
 
 /// The field along one ray.
 #[derive(Debug, Clone, PartialEq)]
@@ -22,36 +20,29 @@ pub struct RayProfile {
     pub p2: f32,
 }
 
-fn to_vec<const D: usize>(t: Tensor<D>) -> Vec<f32> {
-    t.into_data().try_to_vec::<f32>().unwrap_or_default()
-}
-
-/// The profiles of `rays` (local frame), sampled at bin centres.
+/// The profiles of `rays` (local frame) through `field` (on the host) laid out on `grid`,
+/// sampled at bin centres.
 pub fn query_rays(
-    field: &NirfField,
-    config: &FieldConfig,
+    field: &HostField,
     grid: &GridPlacement,
     sampling: &Sampling,
     rays: &RayBatch,
-    device: &Device,
 ) -> Vec<RayProfile> {
-    let out = render(field, config, grid, sampling, rays, None, device);
-    let s = sampling.samples;
-    let (t, sigma, tr, refl) = (
-        to_vec(out.t),
-        to_vec(out.sigma),
-        to_vec(out.transmittance),
-        to_vec(out.reflectance),
-    );
-    let (p1, p2) = (to_vec(out.p1), to_vec(out.p2));
+    let out = field.render(grid, sampling, rays, None, true);
+    let s = sampling.samples.max(1);
+    let profiles = out.profiles.unwrap_or_default();
     (0..rays.len())
-        .map(|i| RayProfile {
-            t: t[i * s..(i + 1) * s].to_vec(),
-            sigma: sigma[i * s..(i + 1) * s].to_vec(),
-            transmittance: tr[i * s..(i + 1) * s].to_vec(),
-            reflectance: refl[i * s..(i + 1) * s].to_vec(),
-            p1: p1[i],
-            p2: p2[i],
+        .map(|i| {
+            let span = i * s..(i + 1) * s;
+            let part = |v: &[f32]| v.get(span.clone()).map(<[f32]>::to_vec).unwrap_or_default();
+            RayProfile {
+                t: part(&profiles.t),
+                sigma: part(&profiles.sigma),
+                transmittance: part(&profiles.transmittance),
+                reflectance: part(&profiles.reflectance),
+                p1: out.p1[i],
+                p2: out.p2[i],
+            }
         })
         .collect()
 }

@@ -11,96 +11,13 @@
 
 use burn::prelude::*;
 use burn::tensor::{TensorData, activation};
-use nirf_tof::phasor::SPEED_OF_LIGHT_M_S;
+use nirf_raymarch::grid::grid_cell;
 use nirf_tof::seeded_rng::SeededRng;
 use rayon::prelude::*;
-use serde::{Deserialize, Serialize};
 
 use crate::model::{FieldConfig, NirfField};
 
-/// Rays in the slab's local frame, with where they cross the slab.
-#[derive(Debug, Clone, Default, PartialEq)]
-pub struct RayBatch {
-    /// Origins, `[rays * 3]`.
-    pub origins: Vec<f32>,
-    /// Unit directions, `[rays * 3]`.
-    pub dirs: Vec<f32>,
-    /// Entry distance into the slab, metres, `[rays]`.
-    pub t_near: Vec<f32>,
-    /// Exit distance, metres, `[rays]`.
-    pub t_far: Vec<f32>,
-    /// The frame (time code) of each ray, `[rays]`.
-    pub frame: Vec<i64>,
-}
-
-impl RayBatch {
-    /// Number of rays.
-    pub fn len(&self) -> usize {
-        self.t_near.len()
-    }
-
-    /// Whether there are no rays.
-    pub fn is_empty(&self) -> bool {
-        self.t_near.is_empty()
-    }
-
-    /// Appends one ray.
-    pub fn push(&mut self, origin: [f32; 3], dir: [f32; 3], t_near: f32, t_far: f32, frame: i64) {
-        self.origins.extend_from_slice(&origin);
-        self.dirs.extend_from_slice(&dir);
-        self.t_near.push(t_near);
-        self.t_far.push(t_far);
-        self.frame.push(frame);
-    }
-
-    /// Appends every ray of `other`.
-    pub fn extend(&mut self, other: &RayBatch) {
-        self.origins.extend_from_slice(&other.origins);
-        self.dirs.extend_from_slice(&other.dirs);
-        self.t_near.extend_from_slice(&other.t_near);
-        self.t_far.extend_from_slice(&other.t_far);
-        self.frame.extend_from_slice(&other.frame);
-    }
-
-    /// The rays at `indices`.
-    pub fn select(&self, indices: &[usize]) -> RayBatch {
-        let mut out = RayBatch::default();
-        for &i in indices {
-            out.push(
-                [
-                    self.origins[3 * i],
-                    self.origins[3 * i + 1],
-                    self.origins[3 * i + 2],
-                ],
-                [self.dirs[3 * i], self.dirs[3 * i + 1], self.dirs[3 * i + 2]],
-                self.t_near[i],
-                self.t_far[i],
-                self.frame[i],
-            );
-        }
-        out
-    }
-}
-
-/// Where the grid sits in the slab's local frame.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-pub struct GridPlacement {
-    /// Local position of the grid's minimum corner, metres.
-    pub min: [f64; 3],
-    /// Cell size along each axis, metres.
-    pub cell: [f64; 3],
-}
-
-/// How rays are sampled.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-pub struct Sampling {
-    /// Samples per ray.
-    pub samples: usize,
-    /// Opacity of raw value `softplus(x) = 1`, 1/m.
-    pub sigma_scale: f64,
-    /// Modulation frequency, Hz.
-    pub modulation_hz: f64,
-}
+pub use nirf_raymarch::{GridPlacement, RayBatch, Sampling, turned};
 
 /// Rendered rays, and what the field says along them.
 #[derive(Debug, Clone)]
@@ -348,7 +265,7 @@ pub fn render_shifted(
     let tau_before = optical.clone().cumsum(1) - optical.clone();
     let transmittance = tau_before.neg().exp();
     let alpha = optical.neg().exp().neg().add_scalar(1.0);
-    let k_phase = 4.0 * std::f64::consts::PI * sampling.modulation_hz / SPEED_OF_LIGHT_M_S;
+    let k_phase = sampling.phase_per_metre();
     let (cos, sin): (Vec<f32>, Vec<f32>) = t
         .par_iter()
         .map(|&tk| {
@@ -390,15 +307,6 @@ pub fn render_shifted(
         reflectance,
         blend,
     }
-}
-
-/// Direction `d` turned by the small rotation vector `w`, to first order: `d + w x d`.
-pub fn turned(w: [f32; 3], d: [f32; 3]) -> [f32; 3] {
-    [
-        d[0] + w[1] * d[2] - w[2] * d[1],
-        d[1] + w[2] * d[0] - w[0] * d[2],
-        d[2] + w[0] * d[1] - w[1] * d[0],
-    ]
 }
 
 /// The rays moved by `shift`, as tensors that carry its gradient: origins and directions,
@@ -509,20 +417,13 @@ impl SampleCorners {
             let o = &origins[3 * i..3 * i + 3];
             let d = &dirs[3 * i..3 * i + 3];
             for &tk in &t[i * s..(i + 1) * s] {
-                let mut base = [0usize; 3];
-                let mut frac = [0f32; 3];
-                for a in 0..3 {
-                    let pf = o[a] + d[a] * tk;
-                    let p = f64::from(pf);
-                    let raw = (p - grid.min[a]) / grid.cell[a] - 0.5;
-                    let g = raw.clamp(0.0, (config.grid[a] - 1) as f64 - 1e-4);
-                    let b = (g.floor() as usize).min(config.grid[a] - 2);
-                    base[a] = b;
-                    frac[a] = (g - b as f64) as f32;
-                    if shifted {
+                let p = [o[0] + d[0] * tk, o[1] + d[1] * tk, o[2] + d[2] * tk];
+                let (base, frac, inside) = grid_cell(p, config.grid, grid);
+                if shifted {
+                    for a in 0..3 {
                         out.fracs.push(frac[a]);
-                        out.positions.push(pf);
-                        out.inv_cell.push(if raw == g {
+                        out.positions.push(p[a]);
+                        out.inv_cell.push(if inside[a] {
                             (1.0 / grid.cell[a]) as f32
                         } else {
                             0.0

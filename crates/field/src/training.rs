@@ -7,6 +7,8 @@ use burn::tensor::TensorData;
 use nirf_tof::seeded_rng::SeededRng;
 use serde::{Deserialize, Serialize};
 
+use crate::error::Result;
+use crate::host_render::{HostField, RayOffset, host_field, ray_offset};
 use crate::model::{FieldConfig, NirfField};
 use crate::pose_refine::{PoseOffset, PoseOffsets, PoseRefineConfig};
 use crate::render::{
@@ -94,9 +96,6 @@ pub struct StepTimes {
     /// The lobe's least-squares refits, seconds.
     pub lobe_refit_s: f64,
 }
-
-/// Rays rendered at once by a lobe refit.
-const REFIT_CHUNK_RAYS: usize = 8192;
 
 /// A lobe cell's refit is shrunk towards its present value as if this many rays, of the
 /// cell's own mean weight, said it was right: a cell seen by one or two rays would otherwise
@@ -243,8 +242,15 @@ impl Trainer {
             .map_or(1.0, |f| 1.0 / (y1 * y1 + y2 * y2 + f * f))
     }
 
-    /// One optimiser step on a random batch of `set`; returns the batch's phase loss.
-    pub fn step(&mut self, set: &TrainingSet) -> f32 {
+    /// The field's parameters on the host, for renders without gradients
+    /// ([`HostField`]).
+    pub fn host_field(&self) -> Result<HostField> {
+        host_field(&self.field.valid(), &self.field_config)
+    }
+
+    /// One optimiser step on a random batch of `set`; returns the batch's phase loss. An
+    /// error comes only from a lobe refit reading the field to the host.
+    pub fn step(&mut self, set: &TrainingSet) -> Result<f32> {
         let start = std::time::Instant::now();
         let n = set.rays.len();
         let b = self.config.batch_rays.min(n).max(1);
@@ -295,14 +301,14 @@ impl Trainer {
             && (self.iteration.is_multiple_of(every) || self.iteration == self.config.iterations)
         {
             let t0 = std::time::Instant::now();
-            self.refit_lobe(set);
+            self.refit_lobe(set)?;
             self.times.lobe_refit_s += t0.elapsed().as_secs_f64();
         }
         self.times.batch_s += (batched - start).as_secs_f64();
         self.times.forward_s += (forward - batched).as_secs_f64();
         self.times.backward_s += (backward - forward).as_secs_f64();
         self.times.optimiser_s += (optimised - backward).as_secs_f64();
-        value
+        Ok(value)
     }
 
     /// Sets the shared lobe to its least-squares fit over the rays of `set` whose slopes
@@ -315,19 +321,20 @@ impl Trainer {
     /// loss's weights `w_i`, shrunk by `s_c = n_c / (n_c + k)` where `n_c = sum_i b_ic` and
     /// `k` is [`REFIT_PRIOR_RAYS`]. Gradient steps cannot do this: a lobe cell is reached by a few rays of a
     /// batch, and Adam's epsilon swallows gradients that small.
-    pub fn refit_lobe(&mut self, set: &TrainingSet) -> Option<LobeRefit> {
-        let lobe = self.field_config.lobe?;
-        let field = self.field.valid();
-        let device = field.lobe.val().device();
-        let offsets = self.poses.as_ref().map(|(o, _)| o.valid());
+    pub fn refit_lobe(&mut self, set: &TrainingSet) -> Result<Option<LobeRefit>> {
+        let Some(lobe) = self.field_config.lobe else {
+            return Ok(None);
+        };
+        let host = self.host_field()?;
         let refining = self
             .config
             .pose_refinement
             .is_some_and(|p| self.iteration >= p.start);
+        // The corrections as training applies them (centred), per frame.
+        let frame_offsets = if refining { self.pose_offsets() } else { None };
         let cells = lobe.cells.max(2).pow(2);
         let (mut num, mut den, mut reach) =
             (vec![0f64; cells], vec![0f64; cells], vec![0f64; cells]);
-        let host = |t: Tensor<1>| t.into_data().try_to_vec::<f32>().unwrap_or_default();
         // Only rays whose slopes fall inside the lobe's grid: beyond it the lobe is its edge
         // value, which a sweep's far-off views would otherwise all pile into.
         let limit = (lobe.max_slope - lobe.step()) as f32;
@@ -339,40 +346,51 @@ impl Trainer {
             })
             .collect();
         let n = inside.len();
-        for chunk in inside.chunks(REFIT_CHUNK_RAYS) {
-            let idx = chunk.to_vec();
-            let rays = set.rays.select(&idx);
-            let shift = match (&offsets, refining) {
-                (Some(o), true) => Some(o.shift(&rays.frame, true, &device)),
-                _ => None,
-            };
-            let out = self.render_through(&field, &rays, shift.as_ref(), None, &device);
-            let [g1, g2] = out.lobe_gain?;
-            let (p1, p2, g1, g2) = (host(out.p1), host(out.p2), host(g1), host(g2));
-            // The directions the lobe was looked up at: shifted where refinement runs.
-            let turns = shift.map(|sh| host(sh.rotation.reshape([3 * idx.len()])));
-            for (k, &i) in idx.iter().enumerate() {
-                let (y1, y2) = (f64::from(set.p1[i]), f64::from(set.p2[i]));
-                let w = self.loss_weight(y1, y2);
-                let (g1, g2) = (f64::from(g1[k]), f64::from(g2[k]));
-                let gr = g1 * (y1 - f64::from(p1[k])) + g2 * (y2 - f64::from(p2[k]));
-                let gg = g1 * g1 + g2 * g2;
-                let mut d = [rays.dirs[3 * k], rays.dirs[3 * k + 1], rays.dirs[3 * k + 2]];
-                if let Some(turns) = &turns {
-                    d = turned([turns[3 * k], turns[3 * k + 1], turns[3 * k + 2]], d);
-                }
-                for (c, b) in lobe.corners(FieldConfig::slopes(d)) {
-                    let b = f64::from(b);
-                    num[c] += w * b * gr;
-                    den[c] += w * b * gg;
-                    reach[c] += b;
-                }
+        let rays = set.rays.select(&inside);
+        let per_ray: Option<Vec<RayOffset>> = frame_offsets.map(|o| {
+            rays.frame
+                .iter()
+                .map(|&f| {
+                    usize::try_from(f)
+                        .ok()
+                        .and_then(|f| o.get(f))
+                        .map_or([0.0; 6], ray_offset)
+                })
+                .collect()
+        });
+        let out = host.render(&self.grid, &self.sampling, &rays, per_ray.as_deref(), false);
+        let Some([g1, g2]) = out.lobe_gain else {
+            return Ok(None);
+        };
+        for (k, &i) in inside.iter().enumerate() {
+            let (y1, y2) = (f64::from(set.p1[i]), f64::from(set.p2[i]));
+            let w = self.loss_weight(y1, y2);
+            let (g1, g2) = (f64::from(g1[k]), f64::from(g2[k]));
+            let gr = g1 * (y1 - f64::from(out.p1[k])) + g2 * (y2 - f64::from(out.p2[k]));
+            let gg = g1 * g1 + g2 * g2;
+            // The direction the lobe was looked up at: turned where refinement runs.
+            let mut d = [rays.dirs[3 * k], rays.dirs[3 * k + 1], rays.dirs[3 * k + 2]];
+            if let Some(o) = per_ray.as_ref().and_then(|p| p.get(k)) {
+                d = turned([o[0], o[1], o[2]], d);
+            }
+            for (c, b) in lobe.corners(FieldConfig::slopes(d)) {
+                let b = f64::from(b);
+                num[c] += w * b * gr;
+                den[c] += w * b * gg;
+                reach[c] += b;
             }
         }
         let cells_seen = (0..cells)
             .filter(|&c| reach[c] > 0.0 && den[c] > 0.0)
             .count();
-        let raw = host(field.lobe.val().reshape([cells]));
+        let raw = self
+            .field
+            .lobe
+            .val()
+            .reshape([cells])
+            .into_data()
+            .try_to_vec::<f32>()
+            .map_err(|e| crate::FieldError::Data(format!("the lobe's values: {e:?}")))?;
         let softplus = |x: f64| if x > 20.0 { x } else { x.exp().ln_1p() };
         let inverse = |v: f64| if v > 20.0 { v } else { v.exp_m1().ln() };
         let mut max_value = 0f64;
@@ -396,11 +414,11 @@ impl Trainer {
             Tensor::<2>::from_data(TensorData::new(updated, [cells, 1]), &train_device)
                 .require_grad()
         });
-        Some(LobeRefit {
+        Ok(Some(LobeRefit {
             rays: n,
             cells_seen,
             max_value,
-        })
+        }))
     }
 
     /// Where the steps' time went so far.

@@ -180,7 +180,7 @@ fn shift_gradients_match_finite_differences() {
     push_view(&mut set, o, &dirs[..64], NONE, 0);
     let mut t = trainer(1, None);
     for _ in 0..60 {
-        t.step(&set);
+        t.step(&set).expect("step");
     }
     let device = t.device().clone();
     let field = t.field.clone().no_grad();
@@ -250,7 +250,7 @@ fn trained_on_exact_views() -> Trainer {
     }
     let mut t = trainer(views.len(), None);
     for _ in 0..400 {
-        t.step(&set);
+        t.step(&set).expect("step");
     }
     t
 }
@@ -274,7 +274,8 @@ fn a_frame_off_by_millimetres_is_registered_by_gauss_newton() {
     let t = trained_on_exact_views();
     let (o, dirs, p, probe) = perturbed_view();
     let rows = vec![0i64; probe.rays.len()];
-    let reg = register_frozen(&t, &probe, &rows, &[[0.0; 6]], &RegisterConfig::default());
+    let reg = register_frozen(&t, &probe, &rows, &[[0.0; 6]], &RegisterConfig::default())
+        .expect("registered");
     let before = plane_error(o, &dirs, p, &[0.0; 6]);
     let after = plane_error(o, &dirs, p, &reg.offsets[0]);
     eprintln!(
@@ -303,7 +304,8 @@ fn a_frame_off_by_millimetres_is_registered_by_gauss_newton() {
     let mut exact = TrainingSet::default();
     push_view(&mut exact, o2, &dirs2, NONE, 1);
     let rows2 = vec![0i64; exact.rays.len()];
-    let still = register_frozen(&t, &exact, &rows2, &[[0.0; 6]], &RegisterConfig::default());
+    let still = register_frozen(&t, &exact, &rows2, &[[0.0; 6]], &RegisterConfig::default())
+        .expect("registered");
     let drift = plane_error(o2, &dirs2, NONE, &still.offsets[0]);
     assert!(still.loss_after[0] <= still.loss_before[0], "{still:?}");
     assert!(
@@ -342,13 +344,14 @@ fn a_frame_off_by_millimetres_is_brought_back_with_the_field_frozen() {
     push_view(&mut both, o2, &dirs2, NONE, 1);
     let mut rows2 = rows.clone();
     rows2.resize(both.rays.len(), 1);
-    let found = row_losses(&t, &both, &rows2, &[[0.0; 6]; 2]);
+    let found = row_losses(&t, &both, &rows2, &[[0.0; 6]; 2]).expect("losses");
     let moved = row_losses(
         &t,
         &both,
         &rows2,
         &[fitted[0], [0.003, 0.0, 0.0, 0.0, 0.0, 0.0]],
-    );
+    )
+    .expect("losses");
     eprintln!("row losses as found {found:?}, moved {moved:?}");
     assert!(
         moved[0] < 0.5 * found[0],
@@ -395,7 +398,7 @@ fn training_with_refinement_pulls_perturbed_frames_onto_the_field() {
     };
     let mut t = trainer(views.len(), Some(config));
     for _ in 0..400 {
-        t.step(&set);
+        t.step(&set).expect("step");
     }
     let offsets = t.pose_offsets().expect("refinement is on");
     assert_eq!(offsets.len(), views.len());

@@ -246,10 +246,13 @@ fn a_short_training_converges_predicts_an_unseen_view_and_finds_the_plane() {
         lobe_refit_every: 0,
     };
     let mut trainer = Trainer::new(cfg.clone(), grid, sampling, train, device.clone());
-    let first: f32 = (0..5).map(|_| trainer.step(&set)).sum::<f32>() / 5.0;
+    let first: f32 = (0..5)
+        .map(|_| trainer.step(&set).expect("step"))
+        .sum::<f32>()
+        / 5.0;
     let mut last = 0.0;
     for it in 5..iters {
-        let l = trainer.step(&set);
+        let l = trainer.step(&set).expect("step");
         if it >= iters - 10 {
             last += l / 10.0;
         }
@@ -258,8 +261,7 @@ fn a_short_training_converges_predicts_an_unseen_view_and_finds_the_plane() {
     assert!(last < 0.05 * first, "loss {first} -> {last}");
 
     // A view the field never saw (between the training views) is predicted from the others.
-    let field = trainer.inference_field();
-    let inner = Device::flex();
+    let field = trainer.host_field().expect("host field");
     let (a, e) = (22f64.to_radians(), 6f64.to_radians());
     let o = [
         0.3 * e.cos() * a.sin(),
@@ -288,7 +290,7 @@ fn a_short_training_converges_predicts_an_unseen_view_and_finds_the_plane() {
             truth.push(analytic_phasor(o, d));
         }
     }
-    let predicted = query_rays(&field, &cfg, &grid, &sampling, &novel, &inner);
+    let predicted = query_rays(&field, &grid, &sampling, &novel);
     let (mut err, mut norm) = (0.0, 0.0);
     for (p, t) in predicted.iter().zip(&truth) {
         err += (f64::from(p.p1) - t.0).powi(2) + (f64::from(p.p2) - t.1).powi(2);
@@ -302,7 +304,7 @@ fn a_short_training_converges_predicts_an_unseen_view_and_finds_the_plane() {
     // light through it.
     let mut ray = RayBatch::default();
     ray.push([0.0, 0.0, -0.3], [0.0, 0.0, 1.0], 0.29, 0.33, 7);
-    let profile = &query_rays(&field, &cfg, &grid, &sampling, &ray, &inner)[0];
+    let profile = &query_rays(&field, &grid, &sampling, &ray)[0];
     let z: Vec<f32> = profile.t.iter().map(|t| t - 0.3).collect();
     let trans_at = |zq: f32| {
         let k = z.iter().position(|&v| v >= zq).unwrap_or(z.len() - 1);

@@ -3,6 +3,7 @@
 
 use burn::prelude::*;
 use nirf_field::checkpoint::{self, CHECKPOINT_FORMAT, CheckpointMeta};
+use nirf_field::host_render::host_field;
 use nirf_field::pose_init::initial_poses;
 use nirf_field::quality::{evaluate, evaluate_frames, render_counts, training_neighbours};
 use nirf_field::scan::{FieldLayout, LayoutConfig, ScanData};
@@ -76,7 +77,7 @@ fn train(iterations: usize) -> Trained {
     );
     let untrained = trainer.inference_field();
     for _ in 0..iterations {
-        trainer.step(&set);
+        trainer.step(&set).expect("step");
     }
     let truth = Truth::read(dir.path().join("scan.truth.json")).expect("truth");
     let noise_free = dir
@@ -97,7 +98,7 @@ fn a_short_training_on_a_simulated_scan_is_scored_and_checkpointed() {
     let t = train(150);
     let device = Device::flex();
     let field = t.trainer.inference_field();
-    let q = evaluate(&field, &t.layout, &t.data, Some(&t.noise_free), &device).expect("scored");
+    let q = evaluate(&field, &t.layout, &t.data, Some(&t.noise_free)).expect("scored");
     eprintln!("quality after 150 steps: {q:?}");
     assert_eq!(q.frames, 6);
     assert!(q.pixels > 3000, "{} held-out pixels", q.pixels);
@@ -148,15 +149,8 @@ fn a_short_training_on_a_simulated_scan_is_scored_and_checkpointed() {
         t.data.heldout.iter().map(|k| k - 1).collect::<Vec<_>>()
     );
     let score = |field: &nirf_field::NirfField, frames: &[usize]| {
-        evaluate_frames(
-            field,
-            &t.layout,
-            &t.data,
-            frames,
-            Some(&t.noise_free),
-            &device,
-        )
-        .expect("frames scored")
+        evaluate_frames(field, &t.layout, &t.data, frames, Some(&t.noise_free))
+            .expect("frames scored")
     };
     let fit = score(&field, &neighbours);
     eprintln!("training frames: {fit:?}");
@@ -173,21 +167,14 @@ fn a_short_training_on_a_simulated_scan_is_scored_and_checkpointed() {
     let again = score(&field, &t.data.heldout);
     assert_eq!(again, q);
     let past = t.data.frames.len() + 3;
-    let err = evaluate_frames(&field, &t.layout, &t.data, &[past], None, &device)
+    let err = evaluate_frames(&field, &t.layout, &t.data, &[past], None)
         .expect_err("a frame past the scan");
     assert!(err.to_string().contains(&format!("frame {past}")), "{err}");
     // Training must bring the held-out frames clearly closer to the truth than the field it
     // started from: on the plain panel, which the balanced loss fits (and where a camera's
     // return sits), by a large factor, and overall. The quality targets are measured by
     // `nirf train`, not here.
-    let before = evaluate(
-        &t.untrained,
-        &t.layout,
-        &t.data,
-        Some(&t.noise_free),
-        &device,
-    )
-    .expect("scored");
+    let before = evaluate(&t.untrained, &t.layout, &t.data, Some(&t.noise_free)).expect("scored");
     eprintln!("untrained: {before:?}");
     assert!(
         q.heldout_rel_error_plain < 0.6 * before.heldout_rel_error_plain,
@@ -221,8 +208,9 @@ fn a_short_training_on_a_simulated_scan_is_scored_and_checkpointed() {
     let b: Vec<f32> = loaded.grid.val().into_data().try_to_vec().expect("f32");
     assert_eq!(a, b, "grid weights differ after loading");
     let rays = &t.data.frames[5].rays;
-    let (p1a, p2a) = render_counts(&field, &t.layout, rays, t.data.amplitude_ref, &device);
-    let (p1b, p2b) = render_counts(&loaded, &t.layout, rays, t.data.amplitude_ref, &device);
+    let host = |f: &nirf_field::NirfField| host_field(f, &t.layout.field).expect("host field");
+    let (p1a, p2a) = render_counts(&host(&field), &t.layout, rays, t.data.amplitude_ref);
+    let (p1b, p2b) = render_counts(&host(&loaded), &t.layout, rays, t.data.amplitude_ref);
     assert_eq!((p1a, p2a), (p1b, p2b), "predictions differ after loading");
 
     // Another format version is refused by name.

@@ -168,12 +168,12 @@ fn a_refit_lobe_renders_a_sharp_streak_that_gradient_steps_leave_out() {
     // Without refits: the streak's rays stay far off after 200 steps.
     let mut plain = trainer(frames, 0, 200);
     for _ in 0..200 {
-        plain.step(&set);
+        plain.step(&set).expect("step");
     }
     // With one every 40 steps.
     let mut refit = trainer(frames, 40, 200);
     for _ in 0..200 {
-        refit.step(&set);
+        refit.step(&set).expect("step");
     }
     let streak_plain = rel_error(&plain, &unseen, 0.5);
     let streak_refit = rel_error(&refit, &unseen, 0.5);
@@ -192,10 +192,13 @@ fn a_refit_lobe_renders_a_sharp_streak_that_gradient_steps_leave_out() {
     // A refit on its own takes most of what the lobe leaves unexplained at once.
     let mut once = trainer(frames, 0, 60);
     for _ in 0..60 {
-        once.step(&set);
+        once.step(&set).expect("step");
     }
     let before = rel_error(&once, &set, 0.5);
-    let report = once.refit_lobe(&set).expect("the field has a lobe");
+    let report = once
+        .refit_lobe(&set)
+        .expect("refit")
+        .expect("the field has a lobe");
     let after = rel_error(&once, &set, 0.5);
     // It weighs the rays whose slopes are inside the lobe's grid (0.2, less a cell).
     let inside = (0..set.rays.len())
@@ -222,7 +225,7 @@ fn a_refit_lobe_renders_a_sharp_streak_that_gradient_steps_leave_out() {
         TrainConfig::default(),
         Device::flex().autodiff(),
     );
-    assert!(none.refit_lobe(&set).is_none());
+    assert!(none.refit_lobe(&set).expect("refit").is_none());
 }
 
 #[test]
@@ -232,14 +235,14 @@ fn the_last_step_refits_the_lobe_whatever_the_refit_period() {
     // field ends as a plain run of 60 steps followed by one refit.
     let mut periodic = trainer(13, 100, 60);
     for _ in 0..60 {
-        periodic.step(&set);
+        periodic.step(&set).expect("step");
     }
     let mut plain = trainer(13, 0, 60);
     for _ in 0..60 {
-        plain.step(&set);
+        plain.step(&set).expect("step");
     }
     let unrefit = rel_error(&plain, &set, 0.5);
-    plain.refit_lobe(&set).expect("a lobe");
+    plain.refit_lobe(&set).expect("refit").expect("a lobe");
     let refit = rel_error(&plain, &set, 0.5);
     let ended = rel_error(&periodic, &set, 0.5);
     assert!(
@@ -259,9 +262,9 @@ fn rotation_gradients_through_the_lobe_match_finite_differences() {
     let full = views();
     let mut t = trainer(13, 0, 60);
     for _ in 0..60 {
-        t.step(&full);
+        t.step(&full).expect("step");
     }
-    t.refit_lobe(&full).expect("a lobe");
+    t.refit_lobe(&full).expect("refit").expect("a lobe");
     let device = t.device().clone();
     let field = t.field.clone().no_grad();
     let loss_at = |values: &[f32]| {

@@ -39,11 +39,8 @@ pub fn run(args: BenchDetectArgs) -> anyhow::Result<()> {
     let (field, meta) = checkpoint::load(&args.model, &device)
         .with_context(|| format!("loading the field {}", args.model.display()))?;
     check_field_matches(&meta, &spec, frames.len(), &scan_name(&bundle))?;
-    let trained = TrainedField {
-        field: &field,
-        meta: &meta,
-        device: &device,
-    };
+    let trained = TrainedField::new(&field, &meta, &device)
+        .with_context(|| format!("reading the field {}", args.model.display()))?;
     let config = DetectConfig::default();
     let mut totals = Vec::new();
     println!(

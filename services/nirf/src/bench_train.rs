@@ -11,7 +11,7 @@ use std::time::Instant;
 
 use anyhow::{Context, bail};
 use clap::Args;
-use nirf_field::device::{inference_device, training_device};
+use nirf_field::device::training_device;
 use nirf_field::fit::FitSettings;
 use nirf_field::pose_refine::refined_poses;
 use nirf_field::quality::evaluate;
@@ -99,7 +99,6 @@ pub fn run(args: BenchTrainArgs) -> anyhow::Result<()> {
         config,
         training_device(&args.device)?,
     );
-    let inference = inference_device(&args.device)?;
     println!(
         "nirf bench train: {}, {} frames ({} held out), {} training rays, grid {:?}, {} samples per ray, {} rays per step, seed {}, device {}, {} threads",
         bundle.location(),
@@ -126,15 +125,17 @@ pub fn run(args: BenchTrainArgs) -> anyhow::Result<()> {
         let clock = Instant::now();
         let stop = (trainer.iteration() + args.every).min(args.iters);
         while trainer.iteration() < stop {
-            trainer.step(&set);
+            trainer.step(&set).context("training step")?;
         }
         train_s += clock.elapsed().as_secs_f64();
         let fit = Instant::now();
-        let scored = data.with_poses(refined_poses(&trainer, &data, 0).poses);
+        let refined =
+            refined_poses(&trainer, &data, 0).context("fitting the held-out frames' poses")?;
+        let scored = data.with_poses(refined.poses);
         let fit_s = fit.elapsed().as_secs_f64();
         let field = trainer.inference_field();
         let score = Instant::now();
-        let q = evaluate(&field, &layout, &scored, Some(&noise_free), &inference)
+        let q = evaluate(&field, &layout, &scored, Some(&noise_free))
             .context("scoring the held-out frames")?;
         let score_s = score.elapsed().as_secs_f64();
         let measurement = q.measurement_rel_error.unwrap_or(f64::NAN);

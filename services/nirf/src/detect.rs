@@ -218,11 +218,11 @@ pub fn run(args: DetectArgs) -> anyhow::Result<()> {
                 fitted = fit(&bundle, &settings)?;
                 (Some(&fitted.field), Some(&fitted.meta))
             };
-            let trained = field.zip(meta).map(|(field, meta)| TrainedField {
-                field,
-                meta,
-                device: &device,
-            });
+            let trained = field
+                .zip(meta)
+                .map(|(field, meta)| TrainedField::new(field, meta, &device))
+                .transpose()
+                .with_context(|| format!("reading the field for {}", bundle.location()))?;
             let run = detect(&spec, &frames, &poses, trained.as_ref(), &config)
                 .with_context(|| format!("detecting in {}", bundle.location()))?;
             if let Some(path) = &args.report {

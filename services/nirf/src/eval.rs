@@ -355,11 +355,10 @@ fn run_method(
                     Some(cache.train(key, bundle, settings)?)
                 }
             };
-            let trained = fitted.as_ref().map(|(field, meta)| TrainedField {
-                field,
-                meta,
-                device,
-            });
+            let trained = fitted
+                .as_ref()
+                .map(|(field, meta)| TrainedField::new(field, meta, device))
+                .transpose()?;
             let run = detect(&spec, &frames, &poses, trained.as_ref(), &config)?;
             let fine = run.verdicts.iter().map(FineCellRecord::new).collect();
             Ok((run.detections, fine))

@@ -7,6 +7,7 @@ use clap::Args;
 use nirf_field::checkpoint;
 use nirf_field::device::inference_device;
 pub use nirf_field::fit::Fitted;
+use nirf_field::host_render::host_field;
 use nirf_field::pose_refine::PoseRefineConfig;
 use nirf_field::pose_register::RegisterConfig;
 use nirf_field::quality::{
@@ -246,7 +247,6 @@ pub fn run_train(args: TrainArgs) -> anyhow::Result<()> {
             progress: true,
         },
     )?;
-    let inference = inference_device(&args.device)?;
     let truth_path = args
         .truth
         .clone()
@@ -263,7 +263,7 @@ pub fn run_train(args: TrainArgs) -> anyhow::Result<()> {
         .as_ref()
         .and_then(|t| t.noise_free.as_ref())
         .map(|nf| truth_path.parent().unwrap_or(Path::new("")).join(nf));
-    let quality = evaluate(&field, &layout, &data, noise_free.as_deref(), &inference)
+    let quality = evaluate(&field, &layout, &data, noise_free.as_deref())
         .context("scoring the held-out frames")?;
     let fit_quality = evaluate_frames(
         &field,
@@ -271,7 +271,6 @@ pub fn run_train(args: TrainArgs) -> anyhow::Result<()> {
         &data,
         &training_neighbours(&data),
         noise_free.as_deref(),
-        &inference,
     )
     .context("scoring the training frames beside the held-out ones")?;
     // Poses found from the data live in the screen's frame (centred on the dark outline, x
@@ -495,7 +494,9 @@ pub fn run_render(args: RenderArgs) -> anyhow::Result<()> {
             pixels.push(i);
         }
     }
-    let (p1, p2) = render_counts(&field, &meta.layout, &rays, meta.amplitude_ref, &device);
+    let host = host_field(&field, &meta.layout.field)
+        .with_context(|| format!("reading the field {}", args.model.display()))?;
+    let (p1, p2) = render_counts(&host, &meta.layout, &rays, meta.amplitude_ref);
     let mut frame = PhaseFrame::zeros(spec.width, spec.height);
     frame.valid.iter_mut().for_each(|v| *v = false);
     for (j, &i) in pixels.iter().enumerate() {

@@ -224,11 +224,10 @@ pub async fn detect_cameras(ctx: &StageContext<'_>) -> anyhow::Result<StageOutpu
                 }
                 None => None,
             };
-            let trained = loaded.as_ref().map(|(field, meta)| TrainedField {
-                field,
-                meta,
-                device: &device,
-            });
+            let trained = loaded
+                .as_ref()
+                .map(|(field, meta)| TrainedField::new(field, meta, &device))
+                .transpose()?;
             let config = DetectConfig {
                 stages,
                 ..DetectConfig::default()
