@@ -14,7 +14,7 @@
 //! [`crate::pose_refine::refined_poses`] registers the held-out frames this way after their
 //! fit. Training frames are not registered during training: on a streak panel that lowered
 //! their own error but not the held-out frames', as the field then follows the registered
-//! poses (and a registration of a hundred frames, on the host renderer, costs about forty
+//! poses (and a registration of a hundred frames, on the host renderer, costs about fifty
 //! training steps).
 
 use nalgebra::{Matrix6, Vector6};

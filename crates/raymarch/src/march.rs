@@ -312,7 +312,8 @@ impl HostField {
     /// moved by its `offsets` entry when given (the origin by the translation, the
     /// direction turned to first order, [`turned`]; the sample distances those of the ray as
     /// given). With `profiles`, every sample's distance, opacity, transmittance and
-    /// reflectance comes back too. A ray without an `offsets` entry is not moved.
+    /// reflectance comes back too. A ray without an `offsets` entry is not moved; a ray
+    /// whose frame index lies outside the field's frames takes the nearest frame's code.
     pub fn render(
         &self,
         grid: &GridPlacement,
