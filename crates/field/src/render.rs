@@ -36,9 +36,6 @@ pub struct RenderedRays {
     pub reflectance: Tensor<2>,
     /// Weight of the time-dependent part at the samples, `[rays, samples]`.
     pub blend: Tensor<2>,
-    /// With a lobe: how much P1 and P2 grow per unit of the lobe's value at each ray's
-    /// slope (the phasors are linear in it), `[rays]` each.
-    pub lobe_gain: Option<[Tensor<1>; 2]>,
 }
 
 /// Small corrections of the rays' poses (pose refinement), one per ray, as tensors that
@@ -192,7 +189,6 @@ pub fn render_shifted(
     let out = field.decode(features, dirs, codes, sampling.sigma_scale);
     let sigma = out.sigma.reshape([r, s]);
     let mut reflectance = out.reflectance.reshape([r, s]);
-    let mut specular_strength = None;
     if let (Some(lobe), Some(strength)) = (config.lobe, strength) {
         // The lobe at each ray's slope (one bilinear lookup per ray), times each sample's
         // specular strength. With a shift, the bilinear weights follow the shifted
@@ -255,8 +251,7 @@ pub fn render_shifted(
             * weight)
             .sum_dim(1);
         let per_sample = activation::softplus(strength.reshape([r, s]), 1.0);
-        reflectance = reflectance + per_sample.clone() * at_ray;
-        specular_strength = Some(per_sample);
+        reflectance = reflectance + per_sample * at_ray;
     }
     let blend = out.blend.reshape([r, s]);
 
@@ -284,21 +279,9 @@ pub fn render_shifted(
         * reflectance.clone()
         * inv_t2.clone()
         * scale.clone();
-    let lobe_gain = specular_strength.map(|strength| {
-        let w = transmittance.clone().powf_scalar(2.0)
-            * alpha.clone()
-            * strength
-            * inv_t2.clone()
-            * scale.clone();
-        [
-            (w.clone() * cos.clone()).sum_dim(1).reshape([r]),
-            (w * sin.clone()).sum_dim(1).reshape([r]),
-        ]
-    });
     let p1 = (weight.clone() * cos).sum_dim(1).reshape([r]);
     let p2 = (weight * sin).sum_dim(1).reshape([r]);
     RenderedRays {
-        lobe_gain,
         p1,
         p2,
         t: t_tensor,

@@ -315,7 +315,7 @@ impl Trainer {
     /// fall inside its grid, the rest of the field held as it is; `None` without a lobe.
     ///
     /// The phasors are linear in the lobe's value at a ray's slope: `P = P_rest + g v`, with
-    /// `g` the ray's lobe gain ([`crate::render::RenderedRays::lobe_gain`]). Each cell `c`
+    /// `g` the ray's lobe gain ([`crate::host_render::HostRays::lobe_gain`]). Each cell `c`
     /// moves by `s_c sum_i w_i b_ic g_i . r_i / sum_i w_i b_ic |g_i|^2`, over the rays `i`
     /// with bilinear weight `b_ic` on it, their residuals `r_i = y_i - P_i` and the data
     /// loss's weights `w_i`, shrunk by `s_c = n_c / (n_c + k)` where `n_c = sum_i b_ic` and

@@ -167,8 +167,8 @@ fn compare(lobe: bool, shifted: bool) {
         true,
     );
     let tag = |what: &str| format!("{what} (lobe {lobe}, shifted {shifted})");
-    assert_close(&tag("p1"), &out.p1, &host(tensors.p1), 2e-5);
-    assert_close(&tag("p2"), &out.p2, &host(tensors.p2), 2e-5);
+    assert_close(&tag("p1"), &out.p1, &host(tensors.p1.clone()), 2e-5);
+    assert_close(&tag("p2"), &out.p2, &host(tensors.p2.clone()), 2e-5);
     let profiles = out.profiles.expect("profiles asked for");
     assert_close(&tag("t"), &profiles.t, &host(tensors.t), 1e-6);
     assert_close(&tag("sigma"), &profiles.sigma, &host(tensors.sigma), 2e-5);
@@ -184,13 +184,49 @@ fn compare(lobe: bool, shifted: bool) {
         &host(tensors.reflectance),
         2e-5,
     );
-    match (out.lobe_gain, tensors.lobe_gain) {
-        (Some([h1, h2]), Some([t1, t2])) => {
-            assert_close(&tag("lobe gain 1"), &h1, &host(t1), 2e-5);
-            assert_close(&tag("lobe gain 2"), &h2, &host(t2), 2e-5);
+    // The phasors are linear in the lobe's value at each ray's slope: raising every lobe
+    // value by `delta` moves the tensor renderer's outputs by `delta` times the gain.
+    match (out.lobe_gain, lobe) {
+        (Some([h1, h2]), true) => {
+            let delta = 2.0f32;
+            let mut raised = field.clone();
+            raised.lobe = raised.lobe.map(|raw| {
+                let v: Vec<f32> = host(raw.clone())
+                    .iter()
+                    .map(|&x| {
+                        let value = x.exp().ln_1p() + delta;
+                        value.exp_m1().ln()
+                    })
+                    .collect();
+                Tensor::from_data(TensorData::new(v, raw.shape()), &device)
+            });
+            let up = render_shifted(
+                &raised,
+                &config,
+                &grid(),
+                &sampling(),
+                &rays,
+                shift.as_ref(),
+                None,
+                &device,
+            );
+            let p1 = host(tensors.p1);
+            let p2 = host(tensors.p2);
+            let g1: Vec<f32> = host(up.p1)
+                .iter()
+                .zip(&p1)
+                .map(|(a, b)| (a - b) / delta)
+                .collect();
+            let g2: Vec<f32> = host(up.p2)
+                .iter()
+                .zip(&p2)
+                .map(|(a, b)| (a - b) / delta)
+                .collect();
+            assert_close(&tag("lobe gain 1"), &h1, &g1, 1e-4);
+            assert_close(&tag("lobe gain 2"), &h2, &g2, 1e-4);
         }
-        (None, None) => assert!(!lobe),
-        (h, t) => panic!("lobe gains: host {}, tensors {}", h.is_some(), t.is_some()),
+        (None, false) => {}
+        (h, _) => panic!("lobe gains: host {}, lobe {lobe}", h.is_some()),
     }
 }
 
