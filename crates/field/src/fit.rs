@@ -61,6 +61,9 @@ pub struct FitSettings {
     pub specular_lobe: bool,
     /// Steps between least-squares refits of the lobe ([`TrainConfig::lobe_refit_every`]).
     pub lobe_refit_every: usize,
+    /// Whether a CPU device's steps take the fused host gradient
+    /// ([`TrainConfig::fused_gradients`]); off, they run the tensor renderer back by autodiff.
+    pub fused_gradients: bool,
 }
 
 impl FitSettings {
@@ -84,6 +87,7 @@ impl FitSettings {
             heldout_registration: RegisterConfig::default(),
             specular_lobe: true,
             lobe_refit_every: 50,
+            fused_gradients: true,
         }
     }
 }
@@ -113,6 +117,7 @@ impl FitSettings {
             halve_every: self.halve_every,
             seed: self.seed,
             lobe_refit_every: self.lobe_refit_every,
+            fused_gradients: self.fused_gradients,
             // The field first learns what the frames see, then the poses follow its gradients.
             pose_refinement: self.refine_poses.then(|| PoseRefineConfig {
                 start: self

@@ -20,6 +20,7 @@ use nirf_tof::seeded_rng::SeededRng;
 use serde::{Deserialize, Serialize};
 
 use crate::error::Result;
+use crate::host_render::{RayOffset, ray_offset};
 use crate::pose_register::{
     RegisterConfig, mean_row_losses, per_ray, ray_rows, ray_weights, register_frozen,
     registration_set, render_offsets,
@@ -28,6 +29,7 @@ use crate::render::{RayBatch, RayShift};
 use crate::scan::ScanData;
 use crate::slab::ScreenSlab;
 use crate::training::{Trainer, TrainingSet};
+use nirf_raymarch::{Targets, Wanted};
 
 /// A pose correction: rotation vector (radians) then translation (metres), slab-local frame.
 pub type PoseOffset = [f64; 6];
@@ -114,6 +116,31 @@ impl PoseOffsets {
         }
     }
 
+    /// The gradient with respect to these corrections of a loss whose gradient with respect
+    /// to each ray's shift is `per_ray` (rotation vector, then translation, `[rays]`): the
+    /// rays' rows are `rows`, and they were shifted as [`Self::shift`] with `centred` shifts
+    /// them. It runs back through the selection and centring as tensors (`[rays, 3]`).
+    pub fn gradients_from_rays(
+        &self,
+        rows: &[i64],
+        centred: bool,
+        per_ray: &[RayOffset],
+        device: &Device,
+    ) -> GradientsParams {
+        let n = rows.len().min(per_ray.len());
+        let shift = self.shift(&rows[..n], centred, device);
+        let column = |k: usize| -> Tensor<2> {
+            let v: Vec<f32> = per_ray[..n]
+                .iter()
+                .flat_map(|g| [g[k], g[k + 1], g[k + 2]])
+                .collect();
+            Tensor::from_data(TensorData::new(v, [n, 3]), device)
+        };
+        let surrogate = (shift.rotation * column(0)).sum() + (shift.translation * column(3)).sum();
+        let mut grads = surrogate.backward();
+        GradientsParams::from_module(&mut grads, self)
+    }
+
     /// The corrections' values, one per frame.
     pub fn values(&self, centred: bool) -> Vec<PoseOffset> {
         let (rotation, translation) = self.effective(centred);
@@ -135,6 +162,19 @@ impl PoseOffsets {
     }
 }
 
+/// Each ray's offset as the renderers take it, from its row `rows[i]` into `offsets` (a
+/// ray whose row is not there is not moved).
+pub fn ray_offsets(rows: &[i64], offsets: &[PoseOffset]) -> Vec<RayOffset> {
+    rows.iter()
+        .map(|&r| {
+            usize::try_from(r)
+                .ok()
+                .and_then(|r| offsets.get(r))
+                .map_or([0.0; 6], ray_offset)
+        })
+        .collect()
+}
+
 /// `pose` moved by `offset`, a correction in `slab`'s local frame: the sensor moves by the
 /// translation and turns about its centre by the rotation vector (exactly, where the
 /// renderer takes it to first order).
@@ -151,7 +191,9 @@ pub fn apply_offset(pose: &Pose, slab: &ScreenSlab, offset: &PoseOffset) -> Pose
 /// Fits one correction per row to the rays of `set` with `trainer`'s field frozen: ray `i`
 /// belongs to row `rows[i]` (of `row_count`). Returns the corrections (not centred: each
 /// row is fitted on its own). This is how frames the field was not trained on get their
-/// poses: their measurements place the sensor, the field stays as trained.
+/// poses: their measurements place the sensor, the field stays as trained. Where the
+/// trainer takes fused gradients ([`Trainer::fused_gradients`]) so does this fit, and an
+/// error then comes only from reading the field to the host.
 pub fn fit_frozen(
     trainer: &Trainer,
     set: &TrainingSet,
@@ -159,33 +201,70 @@ pub fn fit_frozen(
     row_count: usize,
     config: &PoseRefineConfig,
     seed: u64,
-) -> Vec<PoseOffset> {
+) -> Result<Vec<PoseOffset>> {
     let device = trainer.device().clone();
     let field = trainer.field.clone().no_grad();
     let mut offsets = PoseOffsets::zeros(row_count, &device);
     let n = set.rays.len();
     if n == 0 || config.heldout_steps == 0 {
-        return offsets.values(false);
+        return Ok(offsets.values(false));
     }
+    let host = if trainer.fused_gradients() {
+        Some(trainer.host_field()?)
+    } else {
+        None
+    };
     let mut optim = AdamConfig::new().init();
     let mut rng = SeededRng::new(seed, &[0x9057]);
     let b = config.heldout_batch_rays.min(n).max(1);
+    let samples = trainer.sampling.samples.max(1);
     for _ in 0..config.heldout_steps {
         let idx: Vec<usize> = (0..b)
             .map(|_| (rng.uniform() * n as f64) as usize % n)
             .collect();
         let rays: RayBatch = set.rays.select(&idx);
         let batch_rows: Vec<i64> = idx.iter().map(|&i| rows[i]).collect();
-        let shift = offsets.shift(&batch_rows, false, &device);
-        let out = trainer.render_through(&field, &rays, Some(&shift), Some(&mut rng), &device);
         let y1: Vec<f32> = idx.iter().map(|&i| set.p1[i]).collect();
         let y2: Vec<f32> = idx.iter().map(|&i| set.p2[i]).collect();
-        let loss = trainer.data_loss(out.p1, out.p2, y1, y2);
-        let mut grads = loss.backward();
-        let g = GradientsParams::from_module(&mut grads, &offsets);
+        let g = match &host {
+            Some(host) => {
+                // The jitter drawn as the tensor renderer draws it.
+                let jitter: Vec<f32> = (0..b * samples).map(|_| rng.uniform() as f32).collect();
+                let per_ray = ray_offsets(&batch_rows, &offsets.values(false));
+                let weight = trainer.batch_weights(&y1, &y2);
+                let targets = Targets {
+                    p1: &y1,
+                    p2: &y2,
+                    weight: &weight,
+                    blend_weight: 0.0,
+                };
+                let grads = host.gradients(
+                    &trainer.grid,
+                    &trainer.sampling,
+                    &rays,
+                    Some(&jitter),
+                    Some(&per_ray),
+                    &targets,
+                    Wanted {
+                        field: false,
+                        offsets: true,
+                    },
+                );
+                let ray_grads = grads.offsets.unwrap_or_default();
+                offsets.gradients_from_rays(&batch_rows, false, &ray_grads, &device)
+            }
+            None => {
+                let shift = offsets.shift(&batch_rows, false, &device);
+                let out =
+                    trainer.render_through(&field, &rays, Some(&shift), Some(&mut rng), &device);
+                let loss = trainer.data_loss(out.p1, out.p2, y1, y2);
+                let mut grads = loss.backward();
+                GradientsParams::from_module(&mut grads, &offsets)
+            }
+        };
         offsets = optim.step(config.heldout_learning_rate, offsets, g);
     }
-    offsets.values(false)
+    Ok(offsets.values(false))
 }
 
 /// Each row's mean data loss over its rays of `set` (ray `i` belongs to row `rows[i]`, of
@@ -271,7 +350,7 @@ pub fn refined_poses(trainer: &Trainer, data: &ScanData, seed: u64) -> Result<Re
         set.p2.extend(f.p2.iter().map(|v| v / data.amplitude_ref));
         rows.extend(std::iter::repeat_n(row as i64, f.rays.len()));
     }
-    let mut fitted = fit_frozen(trainer, &set, &rows, data.heldout.len(), &config, seed);
+    let mut fitted = fit_frozen(trainer, &set, &rows, data.heldout.len(), &config, seed)?;
     if config.heldout_registration.iterations > 0 {
         let floor = trainer.config.relative_floor.unwrap_or(0.0);
         let (chosen, chosen_rows) = registration_set(

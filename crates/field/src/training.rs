@@ -8,12 +8,13 @@ use nirf_tof::seeded_rng::SeededRng;
 use serde::{Deserialize, Serialize};
 
 use crate::error::Result;
-use crate::host_render::{HostField, RayOffset, host_field, ray_offset};
+use crate::host_render::{HostField, RayOffset, host_field};
 use crate::model::{FieldConfig, NirfField};
-use crate::pose_refine::{PoseOffset, PoseOffsets, PoseRefineConfig};
+use crate::pose_refine::{PoseOffset, PoseOffsets, PoseRefineConfig, ray_offsets};
 use crate::render::{
     GridPlacement, RayBatch, RayShift, RenderedRays, Sampling, render_shifted, turned,
 };
+use nirf_raymarch::{FieldArrays, Targets, Wanted};
 
 /// Rays with their measured phase outputs, in training units.
 #[derive(Debug, Clone, Default, PartialEq)]
@@ -55,6 +56,11 @@ pub struct TrainConfig {
     /// training ray ([`Trainer::refit_lobe`]), so that the field ends fitted to it; 0: the
     /// lobe learns by gradient steps alone.
     pub lobe_refit_every: usize,
+    /// On a CPU device, each step's gradient comes from the fused host pass
+    /// ([`nirf_raymarch::HostField::gradients`]: the same loss and derivative as the tensor
+    /// renderer through autodiff, at a fraction of the memory traffic); with this off, and
+    /// on a GPU, from the tensor renderer through autodiff.
+    pub fused_gradients: bool,
 }
 
 impl Default for TrainConfig {
@@ -69,6 +75,7 @@ impl Default for TrainConfig {
             relative_floor: Some(0.3),
             pose_refinement: None,
             lobe_refit_every: 0,
+            fused_gradients: true,
         }
     }
 }
@@ -87,9 +94,11 @@ pub struct StepTimes {
     /// Drawing the batch and copying its rays and measurements, seconds.
     pub batch_s: f64,
     /// The forward pass: sample placement and grid corners on the host, the lookups, the
-    /// MLPs, compositing and the loss, seconds.
+    /// MLPs, compositing and the loss, seconds. With fused gradients: the field's read to
+    /// the host and the fused pass, forward and backward at once.
     pub forward_s: f64,
-    /// The backward pass, seconds.
+    /// The backward pass, seconds. With fused gradients: the gradients' copy into tensors
+    /// for the optimiser, and the poses' share run back through their centring.
     pub backward_s: f64,
     /// The optimiser steps (field and poses), seconds; the lobe's refits are not in it.
     pub optimiser_s: f64,
@@ -242,6 +251,16 @@ impl Trainer {
             .map_or(1.0, |f| 1.0 / (y1 * y1 + y2 * y2 + f * f))
     }
 
+    /// Each ray's weight in a batch's mean data loss, for rays measuring `y1`, `y2`: its
+    /// [`Self::loss_weight`] over the batch's size.
+    pub fn batch_weights(&self, y1: &[f32], y2: &[f32]) -> Vec<f32> {
+        let b = y1.len().max(1) as f64;
+        y1.iter()
+            .zip(y2)
+            .map(|(&a, &c)| (self.loss_weight(f64::from(a), f64::from(c)) / b) as f32)
+            .collect()
+    }
+
     /// The field's parameters on the host, for renders without gradients
     /// ([`HostField`]).
     pub fn host_field(&self) -> Result<HostField> {
@@ -265,6 +284,43 @@ impl Trainer {
             .pose_refinement
             .is_some_and(|p| self.iteration >= p.start);
         let batched = std::time::Instant::now();
+        let (value, forward, backward) = if self.fused_gradients() {
+            self.fused_update(&rays, &y1, &y2, refining)?
+        } else {
+            self.tensor_update(&rays, y1, y2, refining)
+        };
+        self.iteration += 1;
+        let optimised = std::time::Instant::now();
+        let every = self.config.lobe_refit_every;
+        if every > 0
+            && (self.iteration.is_multiple_of(every) || self.iteration == self.config.iterations)
+        {
+            let t0 = std::time::Instant::now();
+            self.refit_lobe(set)?;
+            self.times.lobe_refit_s += t0.elapsed().as_secs_f64();
+        }
+        self.times.batch_s += (batched - start).as_secs_f64();
+        self.times.forward_s += (forward - batched).as_secs_f64();
+        self.times.backward_s += (backward - forward).as_secs_f64();
+        self.times.optimiser_s += (optimised - backward).as_secs_f64();
+        Ok(value)
+    }
+
+    /// Whether steps take their gradient from the fused host pass: with
+    /// [`TrainConfig::fused_gradients`] on a CPU device.
+    pub fn fused_gradients(&self) -> bool {
+        self.config.fused_gradients && self.device == Device::flex()
+    }
+
+    /// One optimiser step on `rays` (measuring `y1`, `y2`) through the tensor renderer and
+    /// autodiff; returns the data loss and when the forward and backward passes ended.
+    fn tensor_update(
+        &mut self,
+        rays: &RayBatch,
+        y1: Vec<f32>,
+        y2: Vec<f32>,
+        refining: bool,
+    ) -> (f32, std::time::Instant, std::time::Instant) {
         let shift = match (&self.poses, refining) {
             (Some((offsets, _)), true) => Some(offsets.shift(&rays.frame, true, &self.device)),
             _ => None,
@@ -274,7 +330,7 @@ impl Trainer {
             &self.field_config,
             &self.grid,
             &self.sampling,
-            &rays,
+            rays,
             shift.as_ref(),
             Some(&mut self.rng),
             &self.device,
@@ -293,22 +349,116 @@ impl Trainer {
             let pose_grads = GradientsParams::from_module(&mut grads, &*offsets);
             *offsets = optim.step(p.learning_rate, offsets.clone(), pose_grads);
         }
-        self.iteration += 1;
-        let value = data.into_scalar::<f32>();
-        let optimised = std::time::Instant::now();
-        let every = self.config.lobe_refit_every;
-        if every > 0
-            && (self.iteration.is_multiple_of(every) || self.iteration == self.config.iterations)
+        (data.into_scalar::<f32>(), forward, backward)
+    }
+
+    /// One optimiser step on `rays` (measuring `y1`, `y2`) with the gradient of the fused
+    /// host pass: the same batch, jitter and loss as [`Self::tensor_update`]. The poses'
+    /// share comes back per ray and runs back through their centring and selection as
+    /// tensors (`[rays, 3]`, cheap); returns as [`Self::tensor_update`] does.
+    fn fused_update(
+        &mut self,
+        rays: &RayBatch,
+        y1: &[f32],
+        y2: &[f32],
+        refining: bool,
+    ) -> Result<(f32, std::time::Instant, std::time::Instant)> {
+        let b = rays.len();
+        let s = self.sampling.samples.max(1);
+        // The jitter drawn as the tensor renderer draws it: ray by ray, sample by sample.
+        let jitter: Vec<f32> = (0..b * s).map(|_| self.rng.uniform() as f32).collect();
+        let per_ray = if refining {
+            self.pose_offsets().map(|o| ray_offsets(&rays.frame, &o))
+        } else {
+            None
+        };
+        let weight = self.batch_weights(y1, y2);
+        let targets = Targets {
+            p1: y1,
+            p2: y2,
+            weight: &weight,
+            blend_weight: (self.config.blend_penalty / (b * s) as f64) as f32,
+        };
+        let host = self.host_field()?;
+        let grads = host.gradients(
+            &self.grid,
+            &self.sampling,
+            rays,
+            Some(&jitter),
+            per_ray.as_deref(),
+            &targets,
+            Wanted {
+                field: true,
+                offsets: per_ray.is_some(),
+            },
+        );
+        let forward = std::time::Instant::now();
+        let field_grads = grads
+            .field
+            .as_ref()
+            .map(|g| self.gradient_params(g))
+            .unwrap_or_default();
+        let pose_grads = match (&self.poses, &grads.offsets) {
+            (Some((offsets, _)), Some(ray_grads)) => {
+                Some(offsets.gradients_from_rays(&rays.frame, true, ray_grads, &self.device))
+            }
+            _ => None,
+        };
+        let backward = std::time::Instant::now();
+        let lr = self.config.learning_rate_at(self.iteration);
+        self.field = self.optim.step(lr, self.field.clone(), field_grads);
+        if let (Some((offsets, optim)), Some(p), Some(pose_grads)) =
+            (self.poses.as_mut(), self.config.pose_refinement, pose_grads)
         {
-            let t0 = std::time::Instant::now();
-            self.refit_lobe(set)?;
-            self.times.lobe_refit_s += t0.elapsed().as_secs_f64();
+            *offsets = optim.step(p.learning_rate, offsets.clone(), pose_grads);
         }
-        self.times.batch_s += (batched - start).as_secs_f64();
-        self.times.forward_s += (forward - batched).as_secs_f64();
-        self.times.backward_s += (backward - forward).as_secs_f64();
-        self.times.optimiser_s += (optimised - backward).as_secs_f64();
-        Ok(value)
+        Ok((grads.data_loss as f32, forward, backward))
+    }
+
+    /// The fused pass's gradient `g` as the optimiser takes it: one tensor per parameter of
+    /// the field, on the training device without autodiff.
+    fn gradient_params(&self, g: &FieldArrays) -> GradientsParams {
+        let device = self.device.clone().inner();
+        let matrix = |values: &[f32], shape: [usize; 2]| -> Tensor<2> {
+            Tensor::from_data(TensorData::new(values.to_vec(), shape), &device)
+        };
+        let vector = |values: &[f32]| -> Tensor<1> {
+            Tensor::from_data(TensorData::new(values.to_vec(), [values.len()]), &device)
+        };
+        let mut out = GradientsParams::new();
+        let cells = self.field_config.cells();
+        let field = &self.field;
+        out.register(
+            field.grid.id,
+            matrix(&g.cells, [cells, self.field_config.features]),
+        );
+        out.register(
+            field.time_codes.id,
+            matrix(
+                &g.codes,
+                [self.field_config.frames.max(1), self.field_config.time_code],
+            ),
+        );
+        for (layer, grad) in [
+            (&field.static_hidden, &g.static_hidden),
+            (&field.static_out, &g.static_out),
+            (&field.dyn_hidden, &g.dyn_hidden),
+            (&field.dyn_out, &g.dyn_out),
+        ] {
+            out.register(
+                layer.weight.id,
+                matrix(&grad.weight, layer.weight.val().dims()),
+            );
+            if let (Some(bias), Some(values)) = (&layer.bias, &grad.bias) {
+                out.register(bias.id, vector(values));
+            }
+        }
+        if let Some(lobe) = &g.lobe {
+            out.register(field.lobe.id, matrix(&lobe.raw, [lobe.raw.len(), 1]));
+            out.register(field.specular.id, matrix(&lobe.specular, [cells, 1]));
+        }
+        out.register(field.log_scale.id, vector(&[g.log_scale]));
+        out
     }
 
     /// Sets the shared lobe to its least-squares fit over the rays of `set` whose slopes
@@ -347,17 +497,7 @@ impl Trainer {
             .collect();
         let n = inside.len();
         let rays = set.rays.select(&inside);
-        let per_ray: Option<Vec<RayOffset>> = frame_offsets.map(|o| {
-            rays.frame
-                .iter()
-                .map(|&f| {
-                    usize::try_from(f)
-                        .ok()
-                        .and_then(|f| o.get(f))
-                        .map_or([0.0; 6], ray_offset)
-                })
-                .collect()
-        });
+        let per_ray: Option<Vec<RayOffset>> = frame_offsets.map(|o| ray_offsets(&rays.frame, &o));
         let out = host.render(&self.grid, &self.sampling, &rays, per_ray.as_deref(), false);
         let Some([g1, g2]) = out.lobe_gain else {
             return Ok(None);

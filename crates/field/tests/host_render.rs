@@ -1,14 +1,18 @@
 //! The host renderer is the tensor renderer's forward pass, fused per ray: for a field whose
 //! every parameter is drawn at random (so that every term, the lobe and the time codes
 //! included, shapes the result), both give the same phase outputs, lobe gains and sample
-//! profiles, with and without per-ray pose offsets.
+//! profiles, with and without per-ray pose offsets; and the fused gradient is the tensor
+//! renderer's loss run back by autodiff, for every parameter and each ray's offset.
 
-use burn::module::Param;
+use burn::module::{Module, ModuleMapper, Param};
 use burn::prelude::*;
 use burn::tensor::TensorData;
 use nirf_field::host_render::{RayOffset, host_field};
 use nirf_field::model::{FieldConfig, LobeConfig, NirfField};
-use nirf_field::render::{GridPlacement, RayBatch, RayShift, Sampling, render_shifted};
+use nirf_field::render::{
+    GridPlacement, RayBatch, RayShift, RenderedRays, Sampling, render_shifted,
+};
+use nirf_raymarch::{Targets, Wanted};
 use nirf_tof::seeded_rng::SeededRng;
 
 fn config(lobe: bool) -> FieldConfig {
@@ -111,6 +115,26 @@ fn offsets(n: usize) -> Vec<RayOffset> {
         .collect()
 }
 
+/// The tensor renderer's render of `rays` (moved by `shift`) at the bins' centres.
+fn tensor_render(
+    field: &NirfField,
+    config: &FieldConfig,
+    rays: &RayBatch,
+    shift: Option<&RayShift>,
+    device: &Device,
+) -> RenderedRays {
+    render_shifted(
+        field,
+        config,
+        &grid(),
+        &sampling(),
+        rays,
+        shift,
+        None,
+        device,
+    )
+}
+
 fn host<const D: usize>(t: Tensor<D>) -> Vec<f32> {
     t.into_data().try_to_vec::<f32>().expect("f32")
 }
@@ -148,16 +172,7 @@ fn compare(lobe: bool, shifted: bool) {
             translation: Tensor::from_data(TensorData::new(tr, [n, 3]), &device),
         }
     });
-    let tensors = render_shifted(
-        &field,
-        &config,
-        &grid(),
-        &sampling(),
-        &rays,
-        shift.as_ref(),
-        None,
-        &device,
-    );
+    let tensors = tensor_render(&field, &config, &rays, shift.as_ref(), &device);
     let hf = host_field(&field, &config).expect("host field");
     let out = hf.render(
         &grid(),
@@ -200,16 +215,7 @@ fn compare(lobe: bool, shifted: bool) {
                     .collect();
                 Tensor::from_data(TensorData::new(v, raw.shape()), &device)
             });
-            let up = render_shifted(
-                &raised,
-                &config,
-                &grid(),
-                &sampling(),
-                &rays,
-                shift.as_ref(),
-                None,
-                &device,
-            );
+            let up = tensor_render(&raised, &config, &rays, shift.as_ref(), &device);
             let p1 = host(tensors.p1);
             let p2 = host(tensors.p2);
             let g1: Vec<f32> = host(up.p1)
@@ -230,13 +236,18 @@ fn compare(lobe: bool, shifted: bool) {
     }
 }
 
-#[test]
-fn the_host_renderer_gives_what_the_tensor_renderer_gives() {
+/// `check` run for every case: with and without a lobe, with and without pose offsets.
+fn each_case(check: fn(bool, bool)) {
     for lobe in [false, true] {
         for shifted in [false, true] {
-            compare(lobe, shifted);
+            check(lobe, shifted);
         }
     }
+}
+
+#[test]
+fn the_host_renderer_gives_what_the_tensor_renderer_gives() {
+    each_case(compare);
 }
 
 #[test]
@@ -267,4 +278,145 @@ fn a_field_of_another_shape_is_refused_by_name() {
     let text = err.to_string();
     assert!(text.contains("grid"), "{text}");
     assert!(text.contains("expected"), "{text}");
+}
+
+/// Every parameter of a module made to carry its gradient.
+struct Tracked;
+
+impl ModuleMapper for Tracked {
+    fn map_float<const D: usize>(&mut self, param: Param<Tensor<D>>) -> Param<Tensor<D>> {
+        param.map(|t| t.detach().require_grad())
+    }
+}
+
+fn compare_gradients(lobe: bool, shifted: bool) {
+    let device = Device::flex().autodiff();
+    let config = config(lobe);
+    let field = random_field(&config, &device).map(&mut Tracked);
+    let rays = rays();
+    let n = rays.len();
+    let offsets = offsets(n);
+    let column = |k: usize| -> Tensor<2> {
+        let v: Vec<f32> = offsets.iter().flat_map(|o| o[k..k + 3].to_vec()).collect();
+        Tensor::<2>::from_data(TensorData::new(v, [n, 3]), &device).require_grad()
+    };
+    let shift = shifted.then(|| RayShift {
+        rotation: column(0),
+        translation: column(3),
+    });
+    let out = tensor_render(&field, &config, &rays, shift.as_ref(), &device);
+    // Targets off the render, each ray weighted as the relative loss weighs it.
+    let p1 = host(out.p1.clone());
+    let p2 = host(out.p2.clone());
+    let y1: Vec<f32> = p1
+        .iter()
+        .enumerate()
+        .map(|(i, p)| 0.6 * p + 0.01 * (i % 5) as f32)
+        .collect();
+    let y2: Vec<f32> = p2.iter().map(|p| 1.3 * p - 0.02).collect();
+    let weight: Vec<f32> = y1
+        .iter()
+        .zip(&y2)
+        .map(|(a, b)| 1.0 / ((a * a + b * b + 0.09) * n as f32))
+        .collect();
+    let blend_penalty = 0.3f32;
+    let s = sampling().samples;
+    let vector = |v: &[f32]| Tensor::<1>::from_data(TensorData::new(v.to_vec(), [n]), &device);
+    let data = (((out.p1 - vector(&y1)).powf_scalar(2.0)
+        + (out.p2 - vector(&y2)).powf_scalar(2.0))
+        * vector(&weight))
+    .sum();
+    let loss = data.clone() + out.blend.mean().mul_scalar(blend_penalty);
+    let grads = loss.backward();
+    let hf = host_field(&field.valid(), &config).expect("host field");
+    let fused = hf.gradients(
+        &grid(),
+        &sampling(),
+        &rays,
+        None,
+        shifted.then_some(offsets.as_slice()),
+        &Targets {
+            p1: &y1,
+            p2: &y2,
+            weight: &weight,
+            blend_weight: blend_penalty / (n * s) as f32,
+        },
+        Wanted {
+            field: true,
+            offsets: true,
+        },
+    );
+    let tag = |what: &str| format!("gradient of {what} (lobe {lobe}, shifted {shifted})");
+    let data_value = host(data)[0];
+    assert!(
+        (fused.data_loss as f32 - data_value).abs() < 1e-5 * data_value,
+        "{}: {} against {data_value}",
+        tag("the loss"),
+        fused.data_loss
+    );
+    let g = fused.field.expect("asked for");
+    let grad_of = |t: Tensor<2>| host(t.grad(&grads).expect("a gradient"));
+    assert_close(&tag("grid"), &g.cells, &grad_of(field.grid.val()), 1e-3);
+    assert_close(
+        &tag("time codes"),
+        &g.codes,
+        &grad_of(field.time_codes.val()),
+        1e-3,
+    );
+    for (what, layer, grad) in [
+        ("static first layer", &field.static_hidden, &g.static_hidden),
+        ("static output", &field.static_out, &g.static_out),
+        ("dynamic first layer", &field.dyn_hidden, &g.dyn_hidden),
+        ("dynamic output", &field.dyn_out, &g.dyn_out),
+    ] {
+        assert_close(&tag(what), &grad.weight, &grad_of(layer.weight.val()), 1e-3);
+        let bias = layer.bias.as_ref().expect("a bias").val();
+        let want = host(bias.grad(&grads).expect("a gradient"));
+        let got = grad.bias.as_ref().expect("a bias");
+        // An output layer's bias has one or two entries: compared without the spread check.
+        for (a, b) in got.iter().zip(&want) {
+            assert!(
+                (a - b).abs() <= 1e-3 * b.abs().max(1e-3),
+                "{}: {a} against {b}",
+                tag(what)
+            );
+        }
+    }
+    let scale = host(field.log_scale.val().grad(&grads).expect("a gradient"))[0];
+    assert!(
+        (g.log_scale - scale).abs() <= 1e-3 * scale.abs(),
+        "{}: {} against {scale}",
+        tag("log scale"),
+        g.log_scale
+    );
+    match (&g.lobe, lobe) {
+        (Some(l), true) => {
+            assert_close(&tag("lobe"), &l.raw, &grad_of(field.lobe.val()), 1e-3);
+            assert_close(
+                &tag("specular"),
+                &l.specular,
+                &grad_of(field.specular.val()),
+                1e-3,
+            );
+        }
+        (None, false) => {}
+        (l, _) => panic!("lobe gradient: {}, lobe {lobe}", l.is_some()),
+    }
+    match (fused.offsets, &shift) {
+        (Some(per_ray), Some(sh)) => {
+            let rot = host(sh.rotation.grad(&grads).expect("a gradient"));
+            let tr = host(sh.translation.grad(&grads).expect("a gradient"));
+            let got_rot: Vec<f32> = per_ray.iter().flat_map(|o| o[..3].to_vec()).collect();
+            let got_tr: Vec<f32> = per_ray.iter().flat_map(|o| o[3..].to_vec()).collect();
+            assert_close(&tag("rotations"), &got_rot, &rot, 2e-3);
+            assert_close(&tag("translations"), &got_tr, &tr, 2e-3);
+        }
+        (None, None) => {}
+        (o, _) => panic!("offset gradients: {}, shifted {shifted}", o.is_some()),
+    }
+}
+
+#[test]
+fn the_fused_gradient_is_the_tensor_renderers_run_back_by_autodiff() {
+    each_case(compare_gradients);
 }

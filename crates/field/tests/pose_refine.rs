@@ -169,6 +169,7 @@ fn trainer(frames: usize, pose_refinement: Option<PoseRefineConfig>) -> Trainer 
         relative_floor: None,
         pose_refinement,
         lobe_refit_every: 0,
+        fused_gradients: true,
     };
     Trainer::new(cfg, grid, sampling, config, Device::flex().autodiff())
 }
@@ -321,7 +322,7 @@ fn a_frame_off_by_millimetres_is_brought_back_with_the_field_frozen() {
     let (o, dirs, p, probe) = perturbed_view();
     let rows = vec![0i64; probe.rays.len()];
     let config = PoseRefineConfig::default();
-    let fitted = fit_frozen(&t, &probe, &rows, 1, &config, 9);
+    let fitted = fit_frozen(&t, &probe, &rows, 1, &config, 9).expect("a host field");
     let before = plane_error(o, &dirs, p, &[0.0; 6]);
     let after = plane_error(o, &dirs, p, &fitted[0]);
     eprintln!(

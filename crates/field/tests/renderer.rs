@@ -244,6 +244,9 @@ fn a_short_training_converges_predicts_an_unseen_view_and_finds_the_plane() {
         relative_floor: None,
         pose_refinement: None,
         lobe_refit_every: 0,
+        // The tensor renderer run back by autodiff, as a GPU trains: the fused host
+        // gradient is what the other training tests take.
+        fused_gradients: false,
     };
     let mut trainer = Trainer::new(cfg.clone(), grid, sampling, train, device.clone());
     let first: f32 = (0..5)

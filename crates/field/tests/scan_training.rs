@@ -67,6 +67,7 @@ fn train(iterations: usize) -> Trained {
         relative_floor: Some(0.3),
         pose_refinement: None,
         lobe_refit_every: 0,
+        fused_gradients: true,
     };
     let mut trainer = Trainer::new(
         layout.field.clone(),

@@ -125,6 +125,7 @@ fn trainer(frames: usize, lobe_refit_every: usize, iterations: usize) -> Trainer
         relative_floor: Some(0.3),
         pose_refinement: None,
         lobe_refit_every,
+        fused_gradients: true,
     };
     Trainer::new(cfg, grid, sampling, config, Device::flex().autodiff())
 }

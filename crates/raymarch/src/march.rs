@@ -18,6 +18,7 @@ use thiserror::Error;
 
 use crate::direction;
 use crate::grid::{GridPlacement, grid_cell};
+use crate::lanes::{axpy, dot, relu};
 use crate::lobe::LobeConfig;
 use crate::rays::{RayBatch, RayOffset, turned};
 
@@ -123,37 +124,37 @@ fn check(what: &'static str, v: &[f32], expected: usize) -> Result<(), ShapeErro
 /// A field's parameters, laid out to render.
 #[derive(Debug, Clone)]
 pub struct HostField {
-    grid: [usize; 3],
-    features: usize,
-    time_code: usize,
-    frames: usize,
-    dir_octaves: usize,
+    pub(crate) grid: [usize; 3],
+    pub(crate) features: usize,
+    pub(crate) time_code: usize,
+    pub(crate) frames: usize,
+    pub(crate) dir_octaves: usize,
     /// Channels per cell of `table`: the features, then the raw specular strength with a lobe.
-    width: usize,
+    pub(crate) width: usize,
     /// `[cells, width]`.
-    table: Vec<f32>,
+    pub(crate) table: Vec<f32>,
     /// `[frames, time_code]`.
-    codes: Vec<f32>,
+    pub(crate) codes: Vec<f32>,
     /// The lobe's grid and values (softplus of its raw values), `[cells^2]`.
-    lobe: Option<(LobeConfig, Vec<f32>)>,
+    pub(crate) lobe: Option<(LobeConfig, Vec<f32>)>,
     /// The global return scale.
-    scale: f32,
+    pub(crate) scale: f32,
     /// Hidden width `h` of each MLP.
-    hidden: usize,
+    pub(crate) hidden: usize,
     /// The features' rows of both first layers, `[features - 1, 2h]` (static then dynamic).
-    w_features: Vec<f32>,
+    pub(crate) w_features: Vec<f32>,
     /// The direction encoding's rows of both first layers, `[encoding, 2h]`.
-    w_dir: Vec<f32>,
+    pub(crate) w_dir: Vec<f32>,
     /// The time code's rows of the dynamic first layer, `[time_code, h]`.
-    w_code: Vec<f32>,
+    pub(crate) w_code: Vec<f32>,
     /// Both first layers' biases, `[2h]`.
-    b_hidden: Vec<f32>,
+    pub(crate) b_hidden: Vec<f32>,
     /// The static output layer, `[h]`.
-    w_static_out: Vec<f32>,
+    pub(crate) w_static_out: Vec<f32>,
     /// The dynamic output layer's reflectance and blend columns, `[h]` each.
-    w_dyn_out: [Vec<f32>; 2],
+    pub(crate) w_dyn_out: [Vec<f32>; 2],
     /// The output layers' biases: static reflectance, dynamic reflectance, blend.
-    b_out: [f32; 3],
+    pub(crate) b_out: [f32; 3],
 }
 
 /// What a host render gives, per ray.
@@ -202,11 +203,11 @@ impl SampleProfiles {
 }
 
 /// `softplus(x) = ln(1 + e^x)`, the identity above 20 (as burn's).
-fn softplus(x: f32) -> f32 {
+pub(crate) fn softplus(x: f32) -> f32 {
     if x > 20.0 { x } else { x.exp().ln_1p() }
 }
 
-fn sigmoid(x: f32) -> f32 {
+pub(crate) fn sigmoid(x: f32) -> f32 {
     1.0 / (1.0 + (-x).exp())
 }
 
@@ -366,6 +367,51 @@ impl HostField {
         joined
     }
 
+    /// Ray `i` of `rays` moved by `offset` (the origin by the translation, the direction
+    /// turned to first order): its origin, direction and frame (the nearest of the field's),
+    /// with its direction encoding left in `enc` and its own part of both first layers
+    /// (direction, time code, biases) in `per_ray`, `[2h]`.
+    pub(crate) fn ray_start(
+        &self,
+        rays: &RayBatch,
+        i: usize,
+        offset: Option<&RayOffset>,
+        enc: &mut Vec<f32>,
+        per_ray: &mut [f32],
+    ) -> ([f32; 3], [f32; 3], usize) {
+        let h = self.hidden;
+        let mut o = [
+            rays.origins[3 * i],
+            rays.origins[3 * i + 1],
+            rays.origins[3 * i + 2],
+        ];
+        let mut d = [rays.dirs[3 * i], rays.dirs[3 * i + 1], rays.dirs[3 * i + 2]];
+        if let Some(off) = offset {
+            d = turned([off[0], off[1], off[2]], d);
+            for a in 0..3 {
+                o[a] += off[3 + a];
+            }
+        }
+        enc.clear();
+        direction::encode(d, self.dir_octaves, enc);
+        per_ray.copy_from_slice(&self.b_hidden);
+        for (row, &x) in self.w_dir.chunks_exact(2 * h).zip(enc.iter()) {
+            axpy(per_ray, x, row);
+        }
+        let tc = self.time_code;
+        let frame = usize::try_from(rays.frame[i])
+            .unwrap_or(0)
+            .min(self.frames - 1);
+        for (row, &x) in self
+            .w_code
+            .chunks_exact(h.max(1))
+            .zip(&self.codes[frame * tc..(frame + 1) * tc])
+        {
+            axpy(&mut per_ray[h..], x, row);
+        }
+        (o, d, frame)
+    }
+
     /// Ray `i` of `rays`, moved by `offset`, rendered and appended to `out`.
     #[allow(clippy::too_many_arguments)]
     fn render_ray(
@@ -388,37 +434,7 @@ impl HostField {
         let h2 = 2 * h;
         let c = self.features;
         let s = sampling.samples.max(1);
-        let mut o = [
-            rays.origins[3 * i],
-            rays.origins[3 * i + 1],
-            rays.origins[3 * i + 2],
-        ];
-        let mut d = [rays.dirs[3 * i], rays.dirs[3 * i + 1], rays.dirs[3 * i + 2]];
-        if let Some(off) = offset {
-            d = turned([off[0], off[1], off[2]], d);
-            for a in 0..3 {
-                o[a] += off[3 + a];
-            }
-        }
-        // The ray's own part of both first layers: direction, time code, biases.
-        enc.clear();
-        direction::encode(d, self.dir_octaves, enc);
-        per_ray.copy_from_slice(&self.b_hidden);
-        for (row, &x) in self.w_dir.chunks_exact(h2).zip(enc.iter()) {
-            for (acc, &w) in per_ray.iter_mut().zip(row) {
-                *acc += x * w;
-            }
-        }
-        let tc = self.time_code;
-        let frame = usize::try_from(rays.frame[i])
-            .unwrap_or(0)
-            .min(self.frames - 1);
-        let code = &self.codes[frame * tc..(frame + 1) * tc];
-        for (row, &x) in self.w_code.chunks_exact(h.max(1)).zip(code) {
-            for (acc, &w) in per_ray[h..].iter_mut().zip(row) {
-                *acc += x * w;
-            }
-        }
+        let (o, d, _) = self.ray_start(rays, i, offset, enc, per_ray);
         let lobe_at_ray = self.lobe.as_ref().map(|(lobe, values)| {
             lobe.corners(direction::slopes(d))
                 .iter()
@@ -459,19 +475,10 @@ impl HostField {
                     *acc += x * w;
                 }
             }
-            let (mut o_static, mut o_dyn, mut o_blend) =
-                (self.b_out[0], self.b_out[1], self.b_out[2]);
-            for ((&x, &w), ((&y, &wr), &wb)) in hidden[..h].iter().zip(&self.w_static_out).zip(
-                hidden[h..]
-                    .iter()
-                    .zip(&self.w_dyn_out[0])
-                    .zip(&self.w_dyn_out[1]),
-            ) {
-                o_static += x.max(0.0) * w;
-                let y = y.max(0.0);
-                o_dyn += y * wr;
-                o_blend += y * wb;
-            }
+            relu(hidden);
+            let o_static = self.b_out[0] + dot(&hidden[..h], &self.w_static_out);
+            let o_dyn = self.b_out[1] + dot(&hidden[h..], &self.w_dyn_out[0]);
+            let o_blend = self.b_out[2] + dot(&hidden[h..], &self.w_dyn_out[1]);
             let l_static = softplus(o_static);
             let blend = sigmoid(o_blend);
             let mut reflectance = l_static + (softplus(o_dyn) - l_static) * blend;

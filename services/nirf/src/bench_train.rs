@@ -56,6 +56,10 @@ pub struct BenchTrainArgs {
     /// Compute device: flex (CPU), cuda, wgpu.
     #[arg(long, default_value = "flex")]
     device: String,
+    /// Take each step's gradient from the tensor renderer run back by autodiff, as `nirf
+    /// train --tensor-gradients` does.
+    #[arg(long)]
+    tensor_gradients: bool,
 }
 
 /// Runs `nirf bench train`.
@@ -86,6 +90,7 @@ pub fn run(args: BenchTrainArgs) -> anyhow::Result<()> {
         refine_poses: !args.no_pose_refinement,
         pose_start: args.pose_start,
         seed: args.seed,
+        fused_gradients: !args.tensor_gradients,
         ..FitSettings::with_iters(args.iters)
     };
     let layout = FieldLayout::for_scan(&data, &settings.layout_config());
@@ -100,7 +105,7 @@ pub fn run(args: BenchTrainArgs) -> anyhow::Result<()> {
         training_device(&args.device)?,
     );
     println!(
-        "nirf bench train: {}, {} frames ({} held out), {} training rays, grid {:?}, {} samples per ray, {} rays per step, seed {}, device {}, {} threads",
+        "nirf bench train: {}, {} frames ({} held out), {} training rays, grid {:?}, {} samples per ray, {} rays per step, seed {}, device {}{}, {} threads",
         bundle.location(),
         data.frames.len(),
         data.heldout.len(),
@@ -110,6 +115,11 @@ pub fn run(args: BenchTrainArgs) -> anyhow::Result<()> {
         args.batch_rays,
         args.seed,
         args.device,
+        if trainer.fused_gradients() {
+            " (fused host gradients)"
+        } else {
+            " (tensor gradients through autodiff)"
+        },
         std::thread::available_parallelism().map_or(1, |n| n.get()),
     );
     println!(

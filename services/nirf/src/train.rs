@@ -88,6 +88,11 @@ pub struct TrainArgs {
     /// never; it then learns by gradient steps alone).
     #[arg(long, default_value_t = nirf_field::fit::FitSettings::with_iters(1).lobe_refit_every)]
     lobe_refit_every: usize,
+    /// Take each step's gradient from the tensor renderer run back by autodiff instead of
+    /// the fused host pass (which the CPU device uses by default; GPU devices always run
+    /// the tensors).
+    #[arg(long)]
+    tensor_gradients: bool,
     /// The truth file, read only for the report (default: <bundle>.truth.json if present).
     #[arg(long)]
     truth: Option<PathBuf>,
@@ -243,6 +248,7 @@ pub fn run_train(args: TrainArgs) -> anyhow::Result<()> {
                 },
                 specular_lobe: !args.no_lobe,
                 lobe_refit_every: args.lobe_refit_every,
+                fused_gradients: !args.tensor_gradients,
             },
             progress: true,
         },
