@@ -1,5 +1,10 @@
 //! Training: an L2 loss between rendered and measured phase outputs, minimised with Adam
 //! (paper, section 6.1: learning rate 1e-3, halved after 5000 iterations, by default).
+//!
+//! A step's gradient comes, on a CPU device, from the fused host pass
+//! ([`nirf_raymarch::HostField::gradients`]), and on a GPU from the tensor renderer run back
+//! by autodiff ([`TrainConfig::fused_gradients`]): the same batch, jitter, loss and
+//! derivative either way, handed to the same optimiser.
 
 use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
 use burn::prelude::*;
@@ -268,7 +273,8 @@ impl Trainer {
     }
 
     /// One optimiser step on a random batch of `set`; returns the batch's phase loss. An
-    /// error comes only from a lobe refit reading the field to the host.
+    /// error comes only from reading the field to the host (for the fused gradient, or a
+    /// lobe refit).
     pub fn step(&mut self, set: &TrainingSet) -> Result<f32> {
         let start = std::time::Instant::now();
         let n = set.rays.len();
