@@ -203,16 +203,16 @@ pub fn fit_frozen(
     seed: u64,
 ) -> Result<Vec<PoseOffset>> {
     let device = trainer.device().clone();
-    let field = trainer.field.clone().no_grad();
     let mut offsets = PoseOffsets::zeros(row_count, &device);
     let n = set.rays.len();
     if n == 0 || config.heldout_steps == 0 {
         return Ok(offsets.values(false));
     }
-    let host = if trainer.fused_gradients() {
-        Some(trainer.host_field()?)
+    // The frozen field: read to the host once for fused gradients, else without gradients.
+    let frozen = if trainer.fused_gradients() {
+        Frozen::Host(Box::new(trainer.host_field()?))
     } else {
-        None
+        Frozen::Tensors(Box::new(trainer.field.clone().no_grad()))
     };
     let mut optim = AdamConfig::new().init();
     let mut rng = SeededRng::new(seed, &[0x9057]);
@@ -226,8 +226,8 @@ pub fn fit_frozen(
         let batch_rows: Vec<i64> = idx.iter().map(|&i| rows[i]).collect();
         let y1: Vec<f32> = idx.iter().map(|&i| set.p1[i]).collect();
         let y2: Vec<f32> = idx.iter().map(|&i| set.p2[i]).collect();
-        let g = match &host {
-            Some(host) => {
+        let g = match &frozen {
+            Frozen::Host(host) => {
                 // The jitter drawn as the tensor renderer draws it.
                 let jitter: Vec<f32> = (0..b * samples).map(|_| rng.uniform() as f32).collect();
                 let per_ray = ray_offsets(&batch_rows, &offsets.values(false));
@@ -253,10 +253,10 @@ pub fn fit_frozen(
                 let ray_grads = grads.offsets.unwrap_or_default();
                 offsets.gradients_from_rays(&batch_rows, false, &ray_grads, &device)
             }
-            None => {
+            Frozen::Tensors(field) => {
                 let shift = offsets.shift(&batch_rows, false, &device);
                 let out =
-                    trainer.render_through(&field, &rays, Some(&shift), Some(&mut rng), &device);
+                    trainer.render_through(field, &rays, Some(&shift), Some(&mut rng), &device);
                 let loss = trainer.data_loss(out.p1, out.p2, y1, y2);
                 let mut grads = loss.backward();
                 GradientsParams::from_module(&mut grads, &offsets)
@@ -265,6 +265,14 @@ pub fn fit_frozen(
         offsets = optim.step(config.heldout_learning_rate, offsets, g);
     }
     Ok(offsets.values(false))
+}
+
+/// A frozen field as [`fit_frozen`] renders it.
+enum Frozen {
+    /// Read to the host, for fused gradients.
+    Host(Box<crate::host_render::HostField>),
+    /// As tensors without gradients of its own.
+    Tensors(Box<crate::NirfField>),
 }
 
 /// Each row's mean data loss over its rays of `set` (ray `i` belongs to row `rows[i]`, of
