@@ -2,7 +2,8 @@
 //! held-out frames against the simulator's noise-free outputs, next to the error of the noisy
 //! measurement itself (the field should predict the truth better than one measurement does).
 //! The same score over training frames tells how well the field fits what it was trained on,
-//! and the per-frame scores say which frames carry the error.
+//! and the per-frame scores say which frames carry the error; the split into the screen's
+//! outline and its inside says how much of it sits where the screen meets its bezel.
 
 use std::path::Path;
 
@@ -49,6 +50,17 @@ pub struct Quality {
     pub heldout_rel_error_bright: f64,
     /// Share of scored pixels that are bright.
     pub bright_share: f64,
+    /// The held-out error over the scored region's outline: pixels within
+    /// [`OUTLINE_RADIUS_PX`] of a pixel the frame does not score (the screen's edge, where
+    /// its dark bezel lies between the lit panel and the wall, and a pose or a cell off by
+    /// a fraction of a pixel moves the step).
+    pub heldout_rel_error_outline: f64,
+    /// The held-out error over the rest of the scored pixels.
+    pub heldout_rel_error_inside: f64,
+    /// Share of scored pixels on the outline.
+    pub outline_share: f64,
+    /// Share of the squared error summed over the scored pixels that the outline's carry.
+    pub outline_error_share: f64,
     /// Every scored frame's own errors, in the order scored.
     pub per_frame: Vec<FrameQuality>,
 }
@@ -67,6 +79,39 @@ pub struct FrameQuality {
     /// Its share of the squared error summed over every scored frame (the shares add up to
     /// one).
     pub error_share: f64,
+}
+
+/// How far from a pixel the frame does not score (or the image's border) a scored pixel
+/// counts as on the outline, pixels (Chebyshev distance).
+pub const OUTLINE_RADIUS_PX: usize = 2;
+
+/// For each of a frame's scored `pixels` (row-major indices into a `width x height`
+/// image), whether it lies within `radius` pixels (Chebyshev distance) of a pixel that is
+/// not scored or of the image's border.
+pub fn outline_pixels(pixels: &[u32], width: usize, height: usize, radius: usize) -> Vec<bool> {
+    let mut scored = vec![false; width * height];
+    for &p in pixels {
+        if let Some(s) = scored.get_mut(p as usize) {
+            *s = true;
+        }
+    }
+    let r = radius as isize;
+    pixels
+        .iter()
+        .map(|&p| {
+            let (x, y) = ((p as usize % width) as isize, (p as usize / width) as isize);
+            (-r..=r).any(|dy| {
+                (-r..=r).any(|dx| {
+                    let (u, v) = (x + dx, y + dy);
+                    u < 0
+                        || v < 0
+                        || u >= width as isize
+                        || v >= height as isize
+                        || !scored[v as usize * width + u as usize]
+                })
+            })
+        })
+        .collect()
 }
 
 /// Scores the field on the held-out frames; `noise_free` is the folder of noise-free outputs.
@@ -106,6 +151,8 @@ pub fn evaluate_frames(
     let (mut err, mut meas, mut norm, mut pixels) = (0.0f64, 0.0f64, 0.0f64, 0usize);
     // (error, norm) over plain and bright pixels, split once the median is known.
     let mut scored: Vec<(f64, f64)> = Vec::new();
+    // Whether each scored pixel lies on its frame's outline, in the order of `scored`.
+    let mut on_outline: Vec<bool> = Vec::new();
     // (frame, pixels, error, measurement error, norm) per frame.
     let mut per_frame: Vec<(usize, usize, f64, f64, f64)> = Vec::new();
     for &k in frames {
@@ -131,6 +178,12 @@ pub fn evaluate_frames(
             }
             None => None,
         };
+        on_outline.extend(outline_pixels(
+            &f.pixels,
+            data.sensor.width as usize,
+            data.sensor.height as usize,
+            OUTLINE_RADIUS_PX,
+        ));
         for (j, &px) in f.pixels.iter().enumerate() {
             let (t1, t2) = match &truth {
                 Some(t) => {
@@ -164,7 +217,19 @@ pub fn evaluate_frames(
             .fold((0.0, 0.0), |acc, s| (acc.0 + s.0, acc.1 + s.1));
         if n > 0.0 { (e / n).sqrt() } else { 0.0 }
     };
+    let (mut outline, mut inside) = ((0.0f64, 0.0f64), (0.0f64, 0.0f64));
+    for (s, &edge) in scored.iter().zip(&on_outline) {
+        let part = if edge { &mut outline } else { &mut inside };
+        part.0 += s.0;
+        part.1 += s.1;
+    }
+    let rel = |(e, n): (f64, f64)| if n > 0.0 { (e / n).sqrt() } else { 0.0 };
     Ok(Quality {
+        heldout_rel_error_outline: rel(outline),
+        heldout_rel_error_inside: rel(inside),
+        outline_share: on_outline.iter().filter(|&&e| e).count() as f64
+            / on_outline.len().max(1) as f64,
+        outline_error_share: if err > 0.0 { outline.0 / err } else { 0.0 },
         heldout_rel_error_plain: split(false),
         heldout_rel_error_bright: split(true),
         bright_share: scored.iter().filter(|s| s.1 > bright_norm).count() as f64
@@ -185,4 +250,39 @@ pub fn evaluate_frames(
         heldout_rel_error: (err / norm).sqrt(),
         measurement_rel_error: noise_free.map(|_| (meas / norm).sqrt()),
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The row-major indices of the pixels `x0..x1` by `y0..y1` of a `width`-wide image.
+    fn block(width: usize, x: std::ops::Range<usize>, y: std::ops::Range<usize>) -> Vec<u32> {
+        y.flat_map(|v| x.clone().map(move |u| (v * width + u) as u32))
+            .collect()
+    }
+
+    #[test]
+    fn the_outline_is_the_ring_of_scored_pixels_next_to_unscored_ones() {
+        // A 4 x 3 block inside a 6 x 5 image: only its two middle pixels have every
+        // neighbour scored.
+        let pixels = block(6, 1..5, 1..4);
+        let outline = outline_pixels(&pixels, 6, 5, 1);
+        let inside: Vec<u32> = pixels
+            .iter()
+            .zip(&outline)
+            .filter(|(_, e)| !**e)
+            .map(|(p, _)| *p)
+            .collect();
+        assert_eq!(inside, vec![2 * 6 + 2, 2 * 6 + 3]);
+        // Two pixels out, the block has no inside; no distance at all, no outline.
+        assert!(outline_pixels(&pixels, 6, 5, 2).iter().all(|&e| e));
+        assert!(outline_pixels(&pixels, 6, 5, 0).iter().all(|&e| !e));
+        // The image's border counts as unscored: a fully scored 3 x 3 image is all outline
+        // but its centre.
+        let all = block(3, 0..3, 0..3);
+        let ring = outline_pixels(&all, 3, 3, 1);
+        assert_eq!(ring.iter().filter(|&&e| !e).count(), 1);
+        assert!(!ring[4]);
+    }
 }

@@ -118,6 +118,21 @@ fn a_short_training_on_a_simulated_scan_is_scored_and_checkpointed() {
         "{q:?}"
     );
     assert!(q.bright_share > 0.0 && q.bright_share < 0.5, "{q:?}");
+    // The outline and the inside split the same pixels: the total's square is their
+    // norm-weighted mean, so it lies between theirs, and some error sits on each.
+    assert!(q.outline_share > 0.0 && q.outline_share < 1.0, "{q:?}");
+    assert!(
+        q.outline_error_share > 0.0 && q.outline_error_share < 1.0,
+        "{q:?}"
+    );
+    let (lo, hi) = (
+        q.heldout_rel_error_outline.min(q.heldout_rel_error_inside),
+        q.heldout_rel_error_outline.max(q.heldout_rel_error_inside),
+    );
+    assert!(
+        lo <= q.heldout_rel_error + 1e-12 && q.heldout_rel_error <= hi + 1e-12,
+        "{q:?}"
+    );
     // Per frame: one entry per held-out frame, pixels adding up, shares adding up to one,
     // and the total a weighted mean of the frames' squared errors.
     assert_eq!(

@@ -151,11 +151,13 @@ pub fn run(args: BenchTrainArgs) -> anyhow::Result<()> {
         let measurement = q.measurement_rel_error.unwrap_or(f64::NAN);
         let ratio = q.heldout_rel_error / measurement;
         println!(
-            "  step {:>5}: trained {train_s:7.1} s, held-out poses {fit_s:5.1} s, scoring {score_s:4.1} s; held-out error {:.4} (plain {:.4}, bright {:.4}), one measurement {measurement:.4}, ratio {ratio:.2}",
+            "  step {:>5}: trained {train_s:7.1} s, held-out poses {fit_s:5.1} s, scoring {score_s:4.1} s; held-out error {:.4} (plain {:.4}, bright {:.4}; outline {:.4}, {:.0}% of the squared error), one measurement {measurement:.4}, ratio {ratio:.2}",
             trainer.iteration(),
             q.heldout_rel_error,
             q.heldout_rel_error_plain,
             q.heldout_rel_error_bright,
+            q.heldout_rel_error_outline,
+            100.0 * q.outline_error_share,
         );
         if ratio < 1.0 && reached.is_none() {
             reached = Some((trainer.iteration(), train_s + fit_s));

@@ -118,6 +118,13 @@ struct TrainReport {
     heldout_rel_error_plain: f64,
     heldout_rel_error_bright: f64,
     bright_share: f64,
+    /// The held-out error on the screen's outline (pixels within two of the scored
+    /// region's edge) and inside it, the outline's share of the pixels, and its share of
+    /// the squared error.
+    heldout_rel_error_outline: f64,
+    heldout_rel_error_inside: f64,
+    outline_share: f64,
+    outline_error_share: f64,
     /// Each held-out frame's own error and its share of the total.
     heldout_per_frame: Vec<FrameQuality>,
     /// The same score over the training frame just before each held-out frame: how well the
@@ -320,6 +327,10 @@ pub fn run_train(args: TrainArgs) -> anyhow::Result<()> {
         measurement_rel_error: quality.measurement_rel_error,
         heldout_rel_error_plain: quality.heldout_rel_error_plain,
         heldout_rel_error_bright: quality.heldout_rel_error_bright,
+        heldout_rel_error_outline: quality.heldout_rel_error_outline,
+        heldout_rel_error_inside: quality.heldout_rel_error_inside,
+        outline_share: quality.outline_share,
+        outline_error_share: quality.outline_error_share,
         bright_share: quality.bright_share,
         heldout_per_frame: quality.per_frame,
         training_rel_error: fit_quality.heldout_rel_error,
