@@ -68,7 +68,10 @@ pub struct EvalArgs {
     /// Frames per scan (default 120, quick 60).
     #[arg(long)]
     frames: Option<usize>,
-    /// Training steps per field (default 1500, quick 150).
+    /// Training steps per field (default 500, quick 150). On the AXON30 row 500-step fields
+    /// detect as 1500-step ones do (19 of 20 cameras, the same one missed, no false
+    /// positive) in a third of the steps, with less room under the fine stage's
+    /// threshold for cells off a camera (their highest contrast 1.18 against 1.08).
     #[arg(long)]
     iters: Option<usize>,
     /// Seed of the first scan of every row; scan k uses seed + k.
@@ -384,7 +387,7 @@ pub fn run(args: EvalArgs) -> anyhow::Result<()> {
     };
     let scans = args.scans.unwrap_or(if args.quick { 2 } else { 20 });
     let frames = args.frames.unwrap_or(if args.quick { 60 } else { 120 });
-    let iters = args.iters.unwrap_or(if args.quick { 150 } else { 1500 });
+    let iters = args.iters.unwrap_or(if args.quick { 150 } else { 500 });
     if scans == 0 || frames < 12 {
         bail!("--scans must be at least 1 and --frames at least 12 (got {scans} and {frames})");
     }
