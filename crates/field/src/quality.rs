@@ -210,20 +210,18 @@ pub fn evaluate_frames(
     let mut sizes: Vec<f64> = scored.iter().map(|s| s.1).collect();
     sizes.sort_by(f64::total_cmp);
     let bright_norm = 9.0 * sizes[sizes.len() / 2];
-    let split = |bright: bool| {
-        let (e, n) = scored
+    // (error, norm) summed over the scored pixels `keep` picks, and the relative error.
+    let sums = |keep: &dyn Fn(usize) -> bool| {
+        scored
             .iter()
-            .filter(|s| (s.1 > bright_norm) == bright)
-            .fold((0.0, 0.0), |acc, s| (acc.0 + s.0, acc.1 + s.1));
-        if n > 0.0 { (e / n).sqrt() } else { 0.0 }
+            .enumerate()
+            .filter(|(i, _)| keep(*i))
+            .fold((0.0f64, 0.0f64), |acc, (_, s)| (acc.0 + s.0, acc.1 + s.1))
     };
-    let (mut outline, mut inside) = ((0.0f64, 0.0f64), (0.0f64, 0.0f64));
-    for (s, &edge) in scored.iter().zip(&on_outline) {
-        let part = if edge { &mut outline } else { &mut inside };
-        part.0 += s.0;
-        part.1 += s.1;
-    }
     let rel = |(e, n): (f64, f64)| if n > 0.0 { (e / n).sqrt() } else { 0.0 };
+    let split = |bright: bool| rel(sums(&|i| (scored[i].1 > bright_norm) == bright));
+    let outline = sums(&|i| on_outline[i]);
+    let inside = sums(&|i| !on_outline[i]);
     Ok(Quality {
         heldout_rel_error_outline: rel(outline),
         heldout_rel_error_inside: rel(inside),
