@@ -87,8 +87,12 @@ pub const OUTLINE_RADIUS_PX: usize = 2;
 
 /// For each of a frame's scored `pixels` (row-major indices into a `width x height`
 /// image), whether it lies within `radius` pixels (Chebyshev distance) of a pixel that is
-/// not scored or of the image's border.
+/// not scored or of the image's border (all of them in an image with no pixels, and any
+/// index past the image).
 pub fn outline_pixels(pixels: &[u32], width: usize, height: usize, radius: usize) -> Vec<bool> {
+    if width == 0 || height == 0 {
+        return vec![true; pixels.len()];
+    }
     let mut scored = vec![false; width * height];
     for &p in pixels {
         if let Some(s) = scored.get_mut(p as usize) {
@@ -282,5 +286,11 @@ mod tests {
         let ring = outline_pixels(&all, 3, 3, 1);
         assert_eq!(ring.iter().filter(|&&e| !e).count(), 1);
         assert!(!ring[4]);
+        // An index past the image is on the outline; an empty image has nothing inside.
+        let mut past = all.clone();
+        past.push(9);
+        let ring_past = outline_pixels(&past, 3, 3, 1);
+        assert!(!ring_past[4] && ring_past[9]);
+        assert_eq!(outline_pixels(&[0, 1], 0, 0, 1), vec![true, true]);
     }
 }
