@@ -44,6 +44,10 @@ pub struct FitSettings {
     pub seed: u64,
     /// The operator's prompt for where the screen is.
     pub prompt: Option<ScreenPrompt>,
+    /// Whether the bundle's poses are used as given ([`PoseSource::AsGiven`]) or taken as a
+    /// device's tracking, to be smoothed and turned onto the screen's outline
+    /// ([`PoseSource::Tracked`]).
+    pub pose_source: PoseSource,
     /// Whether poses are refined with the field.
     pub refine_poses: bool,
     /// Learning rate of the pose corrections (milliradians and millimetres per step).
@@ -80,6 +84,7 @@ impl FitSettings {
             max_cells_at_pixel_scale: LayoutConfig::default().max_cells_at_pixel_scale,
             seed: 0,
             prompt: None,
+            pose_source: PoseSource::Tracked,
             refine_poses: true,
             pose_lr: PoseRefineConfig::default().learning_rate,
             pose_start: None,
@@ -92,7 +97,36 @@ impl FitSettings {
     }
 }
 
+/// What a bundle's poses are, and so what is done with them before training.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum PoseSource {
+    /// A device's tracking (the capture format's poses): off by millimetres and tenths of
+    /// a degree, so their positions are smoothed over the scan
+    /// ([`SlabConfig::smooth_share`]) and each is turned so that the screen's projection
+    /// meets the frame's outline ([`SlabConfig::align_rounds`]).
+    #[default]
+    Tracked,
+    /// Poses as good as the data (a motorised rig's, the simulator's exact ones): used as
+    /// given. Smoothing and the outline's turn are fitted to tracking noise and put errors
+    /// into exact poses: on a simulated Fold4 scan with exact poses they left 1.2 mm and
+    /// 0.17 degrees of error, and a field trained on them without refinement scored a
+    /// held-out ratio of 2.53, against 0.89 with the poses as given (0.91 refined).
+    AsGiven,
+}
+
 impl FitSettings {
+    /// How the slab is found and the bundle's poses prepared with these settings.
+    pub fn slab_config(&self) -> SlabConfig {
+        let defaults = SlabConfig::default();
+        let as_given = self.pose_source == PoseSource::AsGiven;
+        SlabConfig {
+            prompt: self.prompt.clone(),
+            align_rounds: if as_given { 0 } else { defaults.align_rounds },
+            smooth_share: if as_given { 0.0 } else { defaults.smooth_share },
+            ..defaults
+        }
+    }
+
     /// The layout these settings give the field over a slab.
     pub fn layout_config(&self) -> LayoutConfig {
         LayoutConfig {
@@ -172,10 +206,13 @@ pub fn fit(
         ));
     }
     let device = training_device(&settings.device)?;
-    let slab_config = SlabConfig {
-        prompt: settings.prompt.clone(),
-        ..SlabConfig::default()
-    };
+    if settings.pose_source == PoseSource::AsGiven && !bundle.manifest().has_poses() {
+        return Err(FieldError::Data(format!(
+            "{}: poses as given were asked for, but the bundle has none",
+            bundle.location()
+        )));
+    }
+    let slab_config = settings.slab_config();
     let data = ScanData::from_bundle(bundle, &slab_config).map_err(|e| match e {
         FieldError::Data(m) => FieldError::Data(format!("preparing {}: {m}", bundle.location())),
         other => other,
@@ -240,13 +277,15 @@ pub fn scan_name(bundle: &Bundle) -> String {
 }
 
 /// Every frame and pose of a bundle. A bundle's tracked poses come with their positions
-/// smoothed ([`tracked_poses`]), as training uses them; a bundle without poses gets them
+/// smoothed ([`tracked_poses`]), as training uses them, or as they are with
+/// [`PoseSource::AsGiven`] (a bundle without poses is then an error); a bundle without poses gets them
 /// from the screen's plane and outline in each frame ([`initial_poses`], sought where
 /// `prompt` points when there is one), as training does with the same prompt
 /// ([`FitSettings::prompt`]), and the report of that placement comes back with them.
 pub fn frames_and_poses(
     bundle: &Bundle,
     prompt: Option<&ScreenPrompt>,
+    source: PoseSource,
 ) -> Result<(
     Vec<PhaseFrame>,
     Vec<Pose>,
@@ -259,11 +298,16 @@ pub fn frames_and_poses(
     if m.has_poses() {
         let poses: Vec<Pose> = m.frames.iter().filter_map(|f| f.pose).collect();
         let times: Vec<f64> = m.frames.iter().map(|f| f.time_s).collect();
-        Ok((
-            frames,
-            tracked_poses(&poses, &times, &SlabConfig::default()),
-            None,
-        ))
+        let poses = match source {
+            PoseSource::Tracked => tracked_poses(&poses, &times, &SlabConfig::default()),
+            PoseSource::AsGiven => poses,
+        };
+        Ok((frames, poses, None))
+    } else if source == PoseSource::AsGiven {
+        Err(FieldError::Data(format!(
+            "{}: poses as given were asked for, but the bundle has none",
+            bundle.location()
+        )))
     } else {
         let slab = SlabConfig {
             prompt: prompt.cloned(),

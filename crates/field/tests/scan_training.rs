@@ -3,6 +3,7 @@
 
 use burn::prelude::*;
 use nirf_field::checkpoint::{self, CHECKPOINT_FORMAT, CheckpointMeta};
+use nirf_field::fit::{FitSettings, PoseSource, fit, frames_and_poses};
 use nirf_field::host_render::host_field;
 use nirf_field::pose_init::initial_poses;
 use nirf_field::quality::{evaluate, evaluate_frames, render_counts, training_neighbours};
@@ -328,6 +329,73 @@ fn a_bundle_without_poses_gets_them_from_the_screen() {
     );
     // Rays gathered from those poses meet the screen: training can start from them.
     assert!(data.training_set().rays.len() > 10_000);
+}
+
+#[test]
+fn exact_poses_are_used_as_given_and_tracked_ones_are_smoothed_and_aligned() {
+    let exact_tracking = nirf_tof::trajectory::TrackingNoise {
+        position_m: 0.0,
+        orientation_deg: 0.0,
+        position_drift_m: 0.0,
+        orientation_drift_deg: 0.0,
+    };
+    let (dir, bundle) = simulated(SimulationConfig {
+        frames: 24,
+        seed: 4,
+        tracking: exact_tracking,
+        write_noise_free: false,
+        ..SimulationConfig::default()
+    });
+    let truth = Truth::read(dir.path().join("scan.truth.json")).expect("truth");
+    let exact: Vec<Pose> = truth.true_poses.iter().map(|p| p.pose).collect();
+    // The largest distance, millimetres, between `poses` and the exact ones.
+    let worst_mm = |poses: &[Pose]| {
+        poses
+            .iter()
+            .zip(&exact)
+            .map(|(p, t)| (p.position() - t.position()).norm() * 1000.0)
+            .fold(0.0, f64::max)
+    };
+    let as_given = FitSettings {
+        pose_source: PoseSource::AsGiven,
+        ..FitSettings::with_iters(1)
+    };
+    let data = ScanData::from_bundle(&bundle, &as_given.slab_config()).expect("a screen");
+    assert_eq!(data.poses.len(), exact.len());
+    assert!(worst_mm(&data.poses) < 1e-9, "{} mm", worst_mm(&data.poses));
+    let (_, read, _) =
+        frames_and_poses(&bundle, None, PoseSource::AsGiven).expect("frames and poses");
+    assert!(worst_mm(&read) < 1e-9, "{} mm", worst_mm(&read));
+    // Taken as tracking, the same poses are smoothed: the hand's shake is smoothed away,
+    // moving them by tenths of a millimetre or more.
+    let tracked = ScanData::from_bundle(&bundle, &FitSettings::with_iters(1).slab_config())
+        .expect("a screen");
+    assert!(
+        worst_mm(&tracked.poses) > 0.1,
+        "{} mm",
+        worst_mm(&tracked.poses)
+    );
+    // Poses as given from a bundle that has none is refused, naming the bundle.
+    let (_posed_dir, posed_by_data) = simulated(SimulationConfig {
+        frames: 12,
+        seed: 1,
+        write_poses: false,
+        write_noise_free: false,
+        ..SimulationConfig::default()
+    });
+    let Err(from_fit) = fit(&posed_by_data, &as_given, &mut |_, _| {}) else {
+        panic!("a field fitted to poses as given from a bundle without any");
+    };
+    let Err(from_read) = frames_and_poses(&posed_by_data, None, PoseSource::AsGiven) else {
+        panic!("poses as given read from a bundle without any");
+    };
+    for e in [from_fit, from_read] {
+        let text = e.to_string();
+        assert!(
+            text.contains("poses as given") && text.contains(&posed_by_data.location()),
+            "{text}"
+        );
+    }
 }
 
 #[test]

@@ -34,7 +34,7 @@ pub fn run(args: BenchDetectArgs) -> anyhow::Result<()> {
     let bundle = Bundle::open(&args.bundle)
         .with_context(|| format!("opening bundle {}", args.bundle.display()))?;
     let spec = bundle.sensor().clone();
-    let (frames, poses) = read_scan(&bundle, None)?;
+    let (frames, poses) = read_scan(&bundle, None, nirf_field::fit::PoseSource::Tracked)?;
     let device = inference_device(&args.device)?;
     let (field, meta) = checkpoint::load(&args.model, &device)
         .with_context(|| format!("loading the field {}", args.model.display()))?;

@@ -13,7 +13,7 @@ use nirf_detect::screen::Screen;
 use nirf_detect::{DetectConfig, Stages, TrainedField, detect};
 use nirf_field::checkpoint;
 use nirf_field::device::inference_device;
-use nirf_field::fit::{frames_and_poses, scan_name};
+use nirf_field::fit::{PoseSource, frames_and_poses, scan_name};
 use nirf_field::screen_prompt::ScreenPrompt;
 use nirf_tof::truth::{DetectedCamera, Detections, Votes};
 use nirf_tof::{Bundle, PhaseFrame, Pose};
@@ -74,6 +74,11 @@ pub struct DetectArgs {
     /// override both.
     #[arg(long)]
     config: Option<PathBuf>,
+    /// Use the bundle's poses as given (a precise rig's, or `nirf simulate --exact-poses`)
+    /// instead of smoothing them as a device's tracking and turning them onto the screen's
+    /// outline, here and when training first.
+    #[arg(long)]
+    poses_as_given: bool,
     #[command(flatten)]
     prompt: PromptArgs,
 }
@@ -90,14 +95,16 @@ pub fn load_detect_config(
         .context("loading the detector's settings")
 }
 
-/// Reads every frame and pose of a bundle. A bundle without poses gets them from the
+/// Reads every frame and pose of a bundle, its poses smoothed as tracking or as given
+/// (`source`, as training takes them). A bundle without poses gets them from the
 /// screen's plane and outline in each frame (`nirf_field::pose_init`), sought where the
 /// operator's `prompt` points when there is one, as training does.
 pub fn read_scan(
     bundle: &Bundle,
     prompt: Option<&ScreenPrompt>,
+    source: PoseSource,
 ) -> anyhow::Result<(Vec<PhaseFrame>, Vec<Pose>)> {
-    let (frames, poses, placed) = frames_and_poses(bundle, prompt)
+    let (frames, poses, placed) = frames_and_poses(bundle, prompt, source)
         .with_context(|| format!("reading the frames of {}", bundle.location()))?;
     if let Some(report) = placed {
         tracing::info!(scan = %bundle.location(), placed = report.placed, borrowed = report.borrowed, "poses found from the screen");
@@ -185,7 +192,14 @@ pub fn run(args: DetectArgs) -> anyhow::Result<()> {
         config.screen.slab.prompt = Some(prompt);
     }
     // A bundle without poses is placed by its screen: the prompt says where that is.
-    let (frames, poses) = read_scan(&bundle, config.screen.slab.prompt.as_ref())?;
+    let source = if args.poses_as_given {
+        // Nor are they turned onto the outline where the coarse stage runs without a field.
+        config.screen.slab.align_rounds = 0;
+        PoseSource::AsGiven
+    } else {
+        PoseSource::Tracked
+    };
+    let (frames, poses) = read_scan(&bundle, config.screen.slab.prompt.as_ref(), source)?;
     if args.report.is_some() && args.method != Method::Nirf {
         bail!("--report draws NIRF's stages: it needs --method nirf");
     }
@@ -211,6 +225,7 @@ pub fn run(args: DetectArgs) -> anyhow::Result<()> {
                         batch_rays: args.batch_rays,
                         max_cells: args.max_cells,
                         prompt: config.screen.slab.prompt.clone(),
+                        pose_source: source,
                         ..nirf_field::fit::FitSettings::with_iters(args.iters)
                     },
                     progress: true,

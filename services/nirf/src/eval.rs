@@ -80,8 +80,8 @@ pub struct EvalArgs {
     /// NIRF's stages on every row but the ablation's (which sets its own): s1, s2 or s1,s2.
     #[arg(long, default_value = "s1,s2")]
     stages: String,
-    /// Give the detector the exact sensor poses instead of tracked ones (an upper bound for
-    /// what pose refinement can bring).
+    /// Give the detector the exact sensor poses instead of tracked ones, used as given
+    /// (`nirf train --poses-as-given`): an upper bound for what pose refinement can bring.
     #[arg(long)]
     exact_poses: bool,
     /// Compute device for the fields: flex (CPU), cuda, wgpu.
@@ -339,7 +339,11 @@ fn run_method(
     field: Option<FieldSource<'_>>,
 ) -> anyhow::Result<(Detections, Vec<FineCellRecord>)> {
     let spec = bundle.sensor().clone();
-    let (frames, poses) = read_scan(bundle, settings.fit.prompt.as_ref())?;
+    let (frames, poses) = read_scan(
+        bundle,
+        settings.fit.prompt.as_ref(),
+        settings.fit.pose_source,
+    )?;
     let config = DetectConfig {
         stages: condition.stages,
         ..base.clone()
@@ -396,16 +400,28 @@ pub fn run(args: EvalArgs) -> anyhow::Result<()> {
             device: args.device.clone(),
             batch_rays: if args.quick { 1024 } else { 2048 },
             max_cells: if args.quick { 60_000 } else { 250_000 },
+            // Exact poses are used as they are: smoothing and the outline's turn, made for
+            // tracking noise, would put errors into them.
+            pose_source: if args.exact_poses {
+                nirf_field::fit::PoseSource::AsGiven
+            } else {
+                nirf_field::fit::PoseSource::Tracked
+            },
             ..nirf_field::fit::FitSettings::with_iters(iters)
         },
         progress: false,
     };
     let stages = Stages::parse(&args.stages).context("--stages")?;
-    let detect_config = load_detect_config(args.config.as_deref(), std::env::vars())?;
+    let mut detect_config = load_detect_config(args.config.as_deref(), std::env::vars())?;
     let detect_digest = (detect_config != DetectConfig::default())
         .then(|| serde_json::to_string(&detect_config).map(|j| cache_key(&[&j])))
         .transpose()
         .context("describing the detector's settings")?;
+    if args.exact_poses {
+        // Exact poses are not turned onto the outline either, where the coarse stage runs
+        // without a field (the records say the poses were exact).
+        detect_config.screen.slab.align_rounds = 0;
+    }
     let rows: Vec<Condition> = select_rows(
         groups.iter().flat_map(|g| conditions(*g)).collect(),
         &args.rows,

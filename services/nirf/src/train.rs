@@ -63,6 +63,11 @@ pub struct TrainArgs {
     /// refining them with the field.
     #[arg(long)]
     no_pose_refinement: bool,
+    /// Use the bundle's poses as given (a precise rig's, or `nirf simulate --exact-poses`)
+    /// instead of smoothing them as a device's tracking and turning them onto the screen's
+    /// outline; a bundle without poses is then refused.
+    #[arg(long)]
+    poses_as_given: bool,
     /// Learning rate of the pose corrections, milliradians and millimetres per step.
     #[arg(long, default_value_t = PoseRefineConfig::default().learning_rate)]
     pose_lr: f64,
@@ -244,6 +249,11 @@ pub fn run_train(args: TrainArgs) -> anyhow::Result<()> {
                 max_cells_at_pixel_scale: args.max_cells_at_pixel_scale,
                 seed: args.seed,
                 prompt: args.prompt.prompt(bundle.len())?,
+                pose_source: if args.poses_as_given {
+                    nirf_field::fit::PoseSource::AsGiven
+                } else {
+                    nirf_field::fit::PoseSource::Tracked
+                },
                 refine_poses: !args.no_pose_refinement,
                 pose_lr: args.pose_lr,
                 pose_start: args.pose_start,

@@ -400,6 +400,18 @@ fn a_scan_without_poses_is_trained_from_poses_found_in_it() {
         serde_json::from_slice(&std::fs::read(model.join("field.json")).expect("meta"))
             .expect("JSON");
     assert_eq!(meta["poses"].as_array().map(Vec::len), Some(12));
+    // There are no poses to use as given: refused, naming the bundle, before any training.
+    let out = nirf(&["train", s, "--out", m, "--poses-as-given"]);
+    assert!(
+        !out.status.success(),
+        "poses as given from a bundle without any"
+    );
+    assert!(
+        text(&out).contains("poses as given were asked for, but the bundle has none")
+            && text(&out).contains(s),
+        "{}",
+        text(&out)
+    );
 }
 
 #[test]

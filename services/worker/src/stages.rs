@@ -15,7 +15,7 @@ use nirf_detect::{DetectConfig, Stages, TrainedField, detect};
 use nirf_field::checkpoint::{self, META_FILE, WEIGHTS_FILE};
 use nirf_field::density::density_grid;
 use nirf_field::device::inference_device;
-use nirf_field::fit::{FitSettings, fit, frames_and_poses, scan_name};
+use nirf_field::fit::{FitSettings, PoseSource, fit, frames_and_poses, scan_name};
 use nirf_mesh::{GridMeshSpec, ScalarGrid, iso_surface, reflection_grid_mesh};
 use nirf_store::model::{MeshKind, Scan};
 use nirf_store::{FrameObjects, Principal, SqlStore, StageOutput};
@@ -214,7 +214,7 @@ pub async fn detect_cameras(ctx: &StageContext<'_>) -> anyhow::Result<StageOutpu
     let (detections, figures, report) =
         tokio::task::spawn_blocking(move || -> anyhow::Result<_> {
             let device = inference_device(&device_name)?;
-            let (frames, poses, _) = frames_and_poses(&bundle, None)?;
+            let (frames, poses, _) = frames_and_poses(&bundle, None, PoseSource::Tracked)?;
             let spec = bundle.sensor().clone();
             let loaded = match &model {
                 Some(dir) => {
