@@ -127,6 +127,14 @@ impl FitSettings {
         }
     }
 
+    /// Refuses `bundle` when these settings use its poses as given and it has none.
+    pub fn check_pose_source(&self, bundle: &Bundle) -> Result<()> {
+        if self.pose_source == PoseSource::AsGiven && !bundle.manifest().has_poses() {
+            return Err(no_poses_to_use(bundle));
+        }
+        Ok(())
+    }
+
     /// The layout these settings give the field over a slab.
     pub fn layout_config(&self) -> LayoutConfig {
         LayoutConfig {
@@ -206,12 +214,7 @@ pub fn fit(
         ));
     }
     let device = training_device(&settings.device)?;
-    if settings.pose_source == PoseSource::AsGiven && !bundle.manifest().has_poses() {
-        return Err(FieldError::Data(format!(
-            "{}: poses as given were asked for, but the bundle has none",
-            bundle.location()
-        )));
-    }
+    settings.check_pose_source(bundle)?;
     let slab_config = settings.slab_config();
     let data = ScanData::from_bundle(bundle, &slab_config).map_err(|e| match e {
         FieldError::Data(m) => FieldError::Data(format!("preparing {}: {m}", bundle.location())),
@@ -266,6 +269,14 @@ pub fn fit(
     })
 }
 
+/// The error for poses as given asked of a bundle that has none.
+fn no_poses_to_use(bundle: &Bundle) -> FieldError {
+    FieldError::Data(format!(
+        "{}: poses as given were asked for, but the bundle has none",
+        bundle.location()
+    ))
+}
+
 /// The name a checkpoint records for the scan it was trained on: the bundle's scan id, or
 /// its location when it has none.
 pub fn scan_name(bundle: &Bundle) -> String {
@@ -304,10 +315,7 @@ pub fn frames_and_poses(
         };
         Ok((frames, poses, None))
     } else if source == PoseSource::AsGiven {
-        Err(FieldError::Data(format!(
-            "{}: poses as given were asked for, but the bundle has none",
-            bundle.location()
-        )))
+        Err(no_poses_to_use(bundle))
     } else {
         let slab = SlabConfig {
             prompt: prompt.cloned(),

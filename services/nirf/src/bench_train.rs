@@ -12,11 +12,10 @@ use std::time::Instant;
 use anyhow::{Context, bail};
 use clap::Args;
 use nirf_field::device::training_device;
-use nirf_field::fit::FitSettings;
+use nirf_field::fit::{FitSettings, PoseSource};
 use nirf_field::pose_refine::refined_poses;
 use nirf_field::quality::evaluate;
 use nirf_field::scan::{FieldLayout, ScanData};
-use nirf_field::slab::SlabConfig;
 use nirf_field::training::Trainer;
 use nirf_tof::Bundle;
 use nirf_tof::truth::Truth;
@@ -41,6 +40,9 @@ pub struct BenchTrainArgs {
     /// Keep the poses as found instead of refining them.
     #[arg(long)]
     no_pose_refinement: bool,
+    /// Use the bundle's poses as given, as `nirf train --poses-as-given` does.
+    #[arg(long)]
+    poses_as_given: bool,
     /// The step at which pose refinement starts (default: as `nirf train --iters N` starts
     /// it, a third of `--iters`, at most 150; a benchmark stopped at step K therefore
     /// trains as `nirf train --iters K` does only where both give the same start).
@@ -79,20 +81,26 @@ pub fn run(args: BenchTrainArgs) -> anyhow::Result<()> {
         .as_ref()
         .map(|nf| truth_path.parent().unwrap_or(Path::new("")).join(nf))
         .context("the truth has no noise-free outputs to score against")?;
-    let prepare = Instant::now();
-    let data = ScanData::from_bundle(&bundle, &SlabConfig::default())
-        .with_context(|| format!("preparing {}", bundle.location()))?;
     // The settings `nirf train` fits with, so the benchmark times what it runs.
     let settings = FitSettings {
         device: args.device.clone(),
         batch_rays: args.batch_rays,
         lr: args.lr,
+        pose_source: if args.poses_as_given {
+            PoseSource::AsGiven
+        } else {
+            PoseSource::Tracked
+        },
         refine_poses: !args.no_pose_refinement,
         pose_start: args.pose_start,
         seed: args.seed,
         fused_gradients: !args.tensor_gradients,
         ..FitSettings::with_iters(args.iters)
     };
+    settings.check_pose_source(&bundle)?;
+    let prepare = Instant::now();
+    let data = ScanData::from_bundle(&bundle, &settings.slab_config())
+        .with_context(|| format!("preparing {}", bundle.location()))?;
     let layout = FieldLayout::for_scan(&data, &settings.layout_config());
     let set = data.training_set();
     let prepare_s = prepare.elapsed().as_secs_f64();
