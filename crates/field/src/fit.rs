@@ -289,9 +289,9 @@ pub fn scan_name(bundle: &Bundle) -> String {
 
 /// Every frame and pose of a bundle. A bundle's tracked poses come with their positions
 /// smoothed ([`tracked_poses`]), as training uses them, or as they are with
-/// [`PoseSource::AsGiven`] (a bundle without poses is then an error); a bundle without poses gets them
-/// from the screen's plane and outline in each frame ([`initial_poses`], sought where
-/// `prompt` points when there is one), as training does with the same prompt
+/// [`PoseSource::AsGiven`] (a bundle without poses is then an error); a bundle without
+/// poses gets them from the screen's plane and outline in each frame ([`initial_poses`],
+/// sought where `prompt` points when there is one), as training does with the same prompt
 /// ([`FitSettings::prompt`]), and the report of that placement comes back with them.
 pub fn frames_and_poses(
     bundle: &Bundle,
