@@ -34,6 +34,17 @@ fn simulated(config: SimulationConfig) -> (tempfile::TempDir, Bundle) {
     (dir, bundle)
 }
 
+/// A small scan (12 frames) written without poses.
+fn simulated_without_poses() -> (tempfile::TempDir, Bundle) {
+    simulated(SimulationConfig {
+        frames: 12,
+        seed: 1,
+        write_poses: false,
+        write_noise_free: false,
+        ..SimulationConfig::default()
+    })
+}
+
 fn train(iterations: usize) -> Trained {
     let (dir, bundle) = simulated(SimulationConfig {
         frames: 36,
@@ -260,13 +271,7 @@ fn a_short_training_on_a_simulated_scan_is_scored_and_checkpointed() {
 
 #[test]
 fn a_bundle_without_poses_gets_them_from_the_screen() {
-    let (dir, bundle) = simulated(SimulationConfig {
-        frames: 12,
-        seed: 1,
-        write_poses: false,
-        write_noise_free: false,
-        ..SimulationConfig::default()
-    });
+    let (dir, bundle) = simulated_without_poses();
     assert!(!bundle.manifest().has_poses());
     let data = ScanData::from_bundle(&bundle, &SlabConfig::default()).expect("poses from the data");
     let report = data.pose_init.clone().expect("found from the data");
@@ -376,13 +381,7 @@ fn exact_poses_are_used_as_given_and_tracked_ones_are_smoothed_and_aligned() {
         worst_mm(&tracked.poses)
     );
     // Poses as given from a bundle that has none is refused, naming the bundle.
-    let (_posed_dir, posed_by_data) = simulated(SimulationConfig {
-        frames: 12,
-        seed: 1,
-        write_poses: false,
-        write_noise_free: false,
-        ..SimulationConfig::default()
-    });
+    let (_posed_dir, posed_by_data) = simulated_without_poses();
     let Err(from_fit) = fit(&posed_by_data, &as_given, &mut |_, _| {}) else {
         panic!("a field fitted to poses as given from a bundle without any");
     };
