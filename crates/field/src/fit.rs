@@ -114,17 +114,38 @@ pub enum PoseSource {
     AsGiven,
 }
 
+impl PoseSource {
+    /// [`PoseSource::AsGiven`] when `as_given`, else [`PoseSource::Tracked`] (a command's
+    /// `--poses-as-given`).
+    pub fn as_given_if(as_given: bool) -> Self {
+        if as_given {
+            Self::AsGiven
+        } else {
+            Self::Tracked
+        }
+    }
+
+    /// `config` as poses from this source are prepared with: as given, neither smoothed
+    /// nor turned onto the outline; tracked, as `config` says.
+    pub fn slab_config(self, config: SlabConfig) -> SlabConfig {
+        match self {
+            Self::Tracked => config,
+            Self::AsGiven => SlabConfig {
+                align_rounds: 0,
+                smooth_share: 0.0,
+                ..config
+            },
+        }
+    }
+}
+
 impl FitSettings {
     /// How the slab is found and the bundle's poses prepared with these settings.
     pub fn slab_config(&self) -> SlabConfig {
-        let defaults = SlabConfig::default();
-        let as_given = self.pose_source == PoseSource::AsGiven;
-        SlabConfig {
+        self.pose_source.slab_config(SlabConfig {
             prompt: self.prompt.clone(),
-            align_rounds: if as_given { 0 } else { defaults.align_rounds },
-            smooth_share: if as_given { 0.0 } else { defaults.smooth_share },
-            ..defaults
-        }
+            ..SlabConfig::default()
+        })
     }
 
     /// Refuses `bundle` when these settings use its poses as given and it has none.
@@ -334,7 +355,8 @@ pub fn frames_and_poses(
 
 #[cfg(test)]
 mod tests {
-    use super::FitSettings;
+    use super::{FitSettings, PoseSource};
+    use crate::slab::SlabConfig;
 
     fn start(settings: &FitSettings) -> Option<usize> {
         settings.train_config().pose_refinement.map(|p| p.start)
@@ -355,5 +377,31 @@ mod tests {
             ..FitSettings::with_iters(300)
         };
         assert_eq!(start(&kept), None);
+    }
+
+    #[test]
+    fn poses_as_given_are_neither_smoothed_nor_turned_and_tracked_ones_are() {
+        let defaults = SlabConfig::default();
+        assert!(defaults.align_rounds > 0 && defaults.smooth_share > 0.0);
+        assert_eq!(PoseSource::as_given_if(false), PoseSource::Tracked);
+        assert_eq!(PoseSource::as_given_if(true), PoseSource::AsGiven);
+        assert_eq!(PoseSource::Tracked.slab_config(defaults.clone()), defaults);
+        let given = PoseSource::AsGiven.slab_config(SlabConfig {
+            margin_m: 0.02,
+            ..defaults.clone()
+        });
+        assert_eq!(given.align_rounds, 0);
+        assert!(given.smooth_share.abs() < 1e-12, "{}", given.smooth_share);
+        // The rest of the configuration is kept.
+        assert_eq!(given.margin_m, 0.02);
+        assert_eq!(given.back_m, defaults.back_m);
+        let settings = FitSettings {
+            pose_source: PoseSource::AsGiven,
+            ..FitSettings::with_iters(1)
+        };
+        assert_eq!(
+            settings.slab_config(),
+            PoseSource::AsGiven.slab_config(defaults)
+        );
     }
 }

@@ -86,11 +86,7 @@ pub fn run(args: BenchTrainArgs) -> anyhow::Result<()> {
         device: args.device.clone(),
         batch_rays: args.batch_rays,
         lr: args.lr,
-        pose_source: if args.poses_as_given {
-            PoseSource::AsGiven
-        } else {
-            PoseSource::Tracked
-        },
+        pose_source: PoseSource::as_given_if(args.poses_as_given),
         refine_poses: !args.no_pose_refinement,
         pose_start: args.pose_start,
         seed: args.seed,

@@ -192,13 +192,10 @@ pub fn run(args: DetectArgs) -> anyhow::Result<()> {
         config.screen.slab.prompt = Some(prompt);
     }
     // A bundle without poses is placed by its screen: the prompt says where that is.
-    let source = if args.poses_as_given {
-        // Nor are they turned onto the outline where the coarse stage runs without a field.
-        config.screen.slab.align_rounds = 0;
-        PoseSource::AsGiven
-    } else {
-        PoseSource::Tracked
-    };
+    let source = PoseSource::as_given_if(args.poses_as_given);
+    // Nor are poses as given turned onto the outline where the coarse stage runs without a
+    // field.
+    config.screen.slab = source.slab_config(config.screen.slab);
     let (frames, poses) = read_scan(&bundle, config.screen.slab.prompt.as_ref(), source)?;
     if args.report.is_some() && args.method != Method::Nirf {
         bail!("--report draws NIRF's stages: it needs --method nirf");

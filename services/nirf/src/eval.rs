@@ -16,6 +16,7 @@ use nirf_detect::{DetectConfig, Stages, TrainedField, detect};
 use nirf_field::NirfField;
 use nirf_field::checkpoint::CheckpointMeta;
 use nirf_field::device::inference_device;
+use nirf_field::fit::PoseSource;
 use nirf_tof::truth::{Detections, Truth};
 use nirf_tof::{Bundle, SimulationConfig, Simulator};
 use serde::{Deserialize, Serialize};
@@ -402,11 +403,7 @@ pub fn run(args: EvalArgs) -> anyhow::Result<()> {
             max_cells: if args.quick { 60_000 } else { 250_000 },
             // Exact poses are used as they are: smoothing and the outline's turn, made for
             // tracking noise, would put errors into them.
-            pose_source: if args.exact_poses {
-                nirf_field::fit::PoseSource::AsGiven
-            } else {
-                nirf_field::fit::PoseSource::Tracked
-            },
+            pose_source: PoseSource::as_given_if(args.exact_poses),
             ..nirf_field::fit::FitSettings::with_iters(iters)
         },
         progress: false,
@@ -417,11 +414,12 @@ pub fn run(args: EvalArgs) -> anyhow::Result<()> {
         .then(|| serde_json::to_string(&detect_config).map(|j| cache_key(&[&j])))
         .transpose()
         .context("describing the detector's settings")?;
-    if args.exact_poses {
-        // Exact poses are not turned onto the outline either, where the coarse stage runs
-        // without a field (the records say the poses were exact).
-        detect_config.screen.slab.align_rounds = 0;
-    }
+    // Exact poses are not turned onto the outline either, where the coarse stage runs
+    // without a field (the records say the poses were exact).
+    detect_config.screen.slab = settings
+        .fit
+        .pose_source
+        .slab_config(detect_config.screen.slab);
     let rows: Vec<Condition> = select_rows(
         groups.iter().flat_map(|g| conditions(*g)).collect(),
         &args.rows,

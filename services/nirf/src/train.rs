@@ -249,11 +249,7 @@ pub fn run_train(args: TrainArgs) -> anyhow::Result<()> {
                 max_cells_at_pixel_scale: args.max_cells_at_pixel_scale,
                 seed: args.seed,
                 prompt: args.prompt.prompt(bundle.len())?,
-                pose_source: if args.poses_as_given {
-                    nirf_field::fit::PoseSource::AsGiven
-                } else {
-                    nirf_field::fit::PoseSource::Tracked
-                },
+                pose_source: nirf_field::fit::PoseSource::as_given_if(args.poses_as_given),
                 refine_poses: !args.no_pose_refinement,
                 pose_lr: args.pose_lr,
                 pose_start: args.pose_start,
