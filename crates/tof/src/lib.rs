@@ -9,6 +9,7 @@
 //! - [`sensor`]: the sensor spec of a bundle and the sensor model with its noise terms;
 //! - [`frame`]: in-memory frames (raw taps, phase outputs);
 //! - [`pose`]: camera-to-world poses;
+//! - [`pose_agreement`]: how a scan's poses agree with exact ones, up to a common rigid error;
 //! - [`codec`]: `nirf-taps/1`, the lossless upload codec for tap frames;
 //! - [`checksum`]: frame checksums and the scan digest of the upload contract;
 //! - [`bundle`]: capture bundles (`nirf-capture/1`) in their three encodings, directory or tar;
@@ -26,6 +27,7 @@ pub mod codec;
 pub mod frame;
 pub mod phasor;
 pub mod pose;
+pub mod pose_agreement;
 pub mod preview;
 pub mod render;
 pub mod scene;

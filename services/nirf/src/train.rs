@@ -15,6 +15,7 @@ use nirf_field::quality::{
 };
 use nirf_field::render::RayBatch;
 use nirf_field::scan::{LayoutConfig, ScanData};
+use nirf_tof::pose_agreement::{screen_agreement_px, view_direction_error_mrad};
 use nirf_tof::preview::amplitude_preview;
 use nirf_tof::truth::Truth;
 use nirf_tof::{Bundle, PhaseFrame};
@@ -143,7 +144,9 @@ struct TrainReport {
     pose_error_deg: Option<f64>,
     /// How consistently the poses place the screen: the median distance, pixels, of each
     /// frame's misprojection of the true screen centre from the mean misprojection (a
-    /// common shift moves the whole field and harms nothing; the spread blurs it).
+    /// common shift moves the whole field and harms nothing; the spread blurs it). A common
+    /// error of every pose still shows in it where the sweep is wide (one offset of the
+    /// scene projects differently from either side): `screen_agreement_px` sets it aside.
     screen_reprojection_spread_px: Option<f64>,
     /// The same spread with the poses as found, before refinement.
     screen_reprojection_spread_unrefined_px: Option<f64>,
@@ -173,6 +176,20 @@ struct TrainReport {
     tilt_spread_mrad: Option<f64>,
     /// The same spread with the poses as found, before refinement.
     tilt_spread_unrefined_mrad: Option<f64>,
+    /// How well the poses agree on where the frames see the screen, with a common rigid
+    /// error of every pose set aside: the rms misplacement, pixels, of the screen's centre
+    /// and corners, each moved to where the poses agree best
+    /// ([`nirf_tof::pose_agreement::screen_agreement_px`]).
+    screen_agreement_px: Option<f64>,
+    /// The same with the poses as found, before refinement.
+    screen_agreement_unrefined_px: Option<f64>,
+    /// How far off the direction each frame sees the screen's centre from is, rms over the
+    /// frames, milliradians, with a common rigid error set aside
+    /// ([`nirf_tof::pose_agreement::view_direction_error_mrad`]): what a view-dependent
+    /// panel's streaks and lobe answer to.
+    view_direction_error_mrad: Option<f64>,
+    /// The same with the poses as found, before refinement.
+    view_direction_error_unrefined_mrad: Option<f64>,
     checkpoint: String,
 }
 
@@ -317,6 +334,18 @@ pub fn run_train(args: TrainArgs) -> anyhow::Result<()> {
     let spread_unrefined = truth
         .as_ref()
         .and_then(|t| reprojection_spread(&data.sensor, &unrefined_poses, t));
+    let agreement = |poses: &[nirf_tof::Pose]| {
+        truth.as_ref().map(|t| {
+            let mut points = t.screen.corners_m.to_vec();
+            points.push(screen_centre(t));
+            (
+                screen_agreement_px(&data.sensor.intrinsics, poses, &true_poses, &points),
+                view_direction_error_mrad(poses, &true_poses, screen_centre(t)),
+            )
+        })
+    };
+    let (agreement_refined, agreement_unrefined) =
+        (agreement(&data.poses), agreement(&unrefined_poses));
     let refined = !args.no_pose_refinement;
     let corrections = refined.then(|| correction_medians(&data, &unrefined_poses));
     checkpoint::save(&args.out, &field, &meta)
@@ -359,6 +388,10 @@ pub fn run_train(args: TrainArgs) -> anyhow::Result<()> {
         tilt_spread_unrefined_mrad: truth
             .as_ref()
             .and_then(|t| tilt_spread(&data.slab, &unrefined_poses, t)),
+        screen_agreement_px: agreement_refined.and_then(|a| a.0),
+        screen_agreement_unrefined_px: agreement_unrefined.and_then(|a| a.0),
+        view_direction_error_mrad: agreement_refined.and_then(|a| a.1),
+        view_direction_error_unrefined_mrad: agreement_unrefined.and_then(|a| a.1),
         checkpoint: args.out.display().to_string(),
     };
     if args.json {
@@ -398,6 +431,13 @@ fn correction_medians(data: &ScanData, before: &[nirf_tof::Pose]) -> (f64, f64) 
     (median(&mut turns), median(&mut moves))
 }
 
+/// The centre of the truth's screen, world metres.
+fn screen_centre(truth: &Truth) -> [f64; 3] {
+    truth.screen.corners_m.iter().fold([0.0; 3], |a, p| {
+        [a[0] + p[0] / 4.0, a[1] + p[1] / 4.0, a[2] + p[2] / 4.0]
+    })
+}
+
 /// The median, over frames, of how far each frame's misprojection of the true screen centre
 /// lies from the mean misprojection, pixels.
 fn reprojection_spread(
@@ -405,10 +445,7 @@ fn reprojection_spread(
     poses: &[nirf_tof::Pose],
     truth: &Truth,
 ) -> Option<f64> {
-    let c = truth.screen.corners_m.iter().fold([0.0; 3], |a, p| {
-        [a[0] + p[0] / 4.0, a[1] + p[1] / 4.0, a[2] + p[2] / 4.0]
-    });
-    let centre = nalgebra::Vector3::from(c);
+    let centre = nalgebra::Vector3::from(screen_centre(truth));
     let project = |p: &nirf_tof::Pose| {
         let q = p.world_to_camera(&centre);
         spec.intrinsics.project([q.x, q.y, q.z])

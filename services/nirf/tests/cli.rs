@@ -368,6 +368,48 @@ fn train_then_render_a_scan() {
 }
 
 #[test]
+fn pose_agreement_is_nil_for_exact_poses_and_shows_a_trackers_noise() {
+    let dir = tempfile::tempdir().expect("tmp");
+    let figures = |name: &str, simulate: &[&str]| {
+        let scan = dir.path().join(name);
+        let s = scan.to_str().expect("utf-8");
+        let mut args = vec!["simulate", "--frames", "12", "--seed", "5", "--out", s];
+        args.extend_from_slice(simulate);
+        assert!(nirf(&args).status.success());
+        let model = dir.path().join(format!("{name}-model"));
+        let m = model.to_str().expect("utf-8");
+        let report = train_small(
+            s,
+            m,
+            &["--iters", "5", "--no-pose-refinement", "--poses-as-given"],
+        );
+        let figure = |key: &str| {
+            report[key]
+                .as_f64()
+                .unwrap_or_else(|| panic!("{key} missing from {report}"))
+        };
+        (
+            figure("screen_agreement_unrefined_px"),
+            figure("view_direction_error_unrefined_mrad"),
+            figure("screen_agreement_px"),
+        )
+    };
+    // The simulator's own poses agree with themselves.
+    let (image, view, refined) = figures("exact", &["--exact-poses"]);
+    assert!(
+        image < 1e-6 && view < 1e-6,
+        "exact poses: {image} px, {view} mrad"
+    );
+    assert!((refined - image).abs() < 1e-12, "nothing refined them");
+    // A tracker's (2 mm and 0.15 degrees of white noise, a drift of 5 mm and 0.3 degrees
+    // over the sweep) misplaces the screen by a pixel or so and the view by a few
+    // milliradians, a common error of the whole sweep set aside.
+    let (image, view, _) = figures("tracked", &[]);
+    assert!((0.2..5.0).contains(&image), "tracked poses: {image} px");
+    assert!((1.0..20.0).contains(&view), "tracked poses: {view} mrad");
+}
+
+#[test]
 fn a_scan_without_poses_is_trained_from_poses_found_in_it() {
     let dir = tempfile::tempdir().expect("tmp");
     let scan = dir.path().join("scan");
