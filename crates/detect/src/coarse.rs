@@ -188,7 +188,7 @@ fn filled_screen_mask(
         saturated: vec![false; n],
         valid: view.valid.clone(),
     };
-    let region = filled_screen_region(&frame, seed, &config.slab);
+    let region = filled_screen_region(spec, &frame, seed, &config.slab);
     region.iter().any(|r| *r).then_some(region)
 }
 

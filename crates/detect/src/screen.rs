@@ -2,7 +2,8 @@
 //! the depth and amplitude of a ToF frame say more about a screen than its look does.
 //!
 //! The plane and the screen's outline come from [`ScreenSlab::estimate`] (the dark region the
-//! sensor aims at, its outline in amplitude, its plane fitted to the depth of all frames). The
+//! sensor aims at, its outline in amplitude, or in depth before a wall as dark as the panel;
+//! its plane fitted to the depth of all frames). The
 //! active area is the rectangle of that plane the outline covers; as a metric rectangle it
 //! fixes the grid's aspect ratio directly (the paper picks the most rectangular of its views'
 //! masks to get it). Every view's screen is then the projection of that rectangle, so the

@@ -8,6 +8,7 @@
 //!
 //! Layout:
 //! - [`slab`]: the box around the screen that the field covers, and pixel rays;
+//! - [`depth_mask`]: the screen's mask from depth, where the wall is as dark as the panel;
 //! - [`screen_prompt`]: an operator's point or corners marking the screen, placed in the world;
 //! - [`model`]: the field (voxel features, reflectance MLPs, per-frame time codes);
 //! - [`pose_smooth`]: tracked positions smoothed over the scan;
@@ -33,6 +34,7 @@
 pub mod background_tilt;
 pub mod checkpoint;
 pub mod density;
+pub mod depth_mask;
 pub mod device;
 pub mod error;
 pub mod fit;

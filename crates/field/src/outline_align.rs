@@ -45,10 +45,15 @@ pub struct AlignReport {
     pub median_shift_px: f64,
 }
 
-/// The frame's screen region as the data show it: the dark region around the seed, holes
-/// filled. A corner prompt's polygon is the operator's, not the data's outline: its
+/// The frame's screen region as the data show it: the dark region around the seed (or the
+/// region in front of a wall as dark as the panel, see [`screen_mask`]), holes filled. A corner prompt's polygon is the operator's, not the data's outline: its
 /// centroid seeds the dark region instead. Empty when none is found.
-pub fn filled_screen_region(frame: &PhaseFrame, seed: MaskSeed, config: &SlabConfig) -> Vec<bool> {
+pub fn filled_screen_region(
+    spec: &SensorSpec,
+    frame: &PhaseFrame,
+    seed: MaskSeed,
+    config: &SlabConfig,
+) -> Vec<bool> {
     let (w, h) = (frame.width as usize, frame.height as usize);
     let n = w * h;
     let seed = match seed {
@@ -59,6 +64,7 @@ pub fn filled_screen_region(frame: &PhaseFrame, seed: MaskSeed, config: &SlabCon
         other => other,
     };
     let mask = screen_mask(
+        spec,
         frame,
         seed,
         &SlabConfig {
@@ -113,13 +119,14 @@ const BAY_DEPTH_PX: f64 = 2.0;
 /// alone and by 0.18 / 0.17 with the whole region, and the frames left to their sides (see
 /// [`align_to_outline`]) fell from 25 to 2.
 pub fn whole_screen_region(
+    spec: &SensorSpec,
     frame: &PhaseFrame,
     seed: MaskSeed,
     guess: &Quad,
     config: &SlabConfig,
 ) -> Vec<bool> {
     let w = frame.width as usize;
-    let mut region = filled_screen_region(frame, seed, config);
+    let mut region = filled_screen_region(spec, frame, seed, config);
     if let Some((dark, _, _)) = dark_near(frame, guess) {
         let pieces = large_components(&dark, w, MIN_PIECE_PX);
         for (r, p) in region.iter_mut().zip(&pieces) {
@@ -325,7 +332,7 @@ pub fn align_to_outline(
         .zip(seeds)
         .map(|((frame, pose), seed)| {
             let guess = projected_corners(spec, pose, slab, rect)?;
-            let region = whole_screen_region(frame, *seed, &guess, config);
+            let region = whole_screen_region(spec, frame, *seed, &guess, config);
             let count = region.iter().filter(|r| **r).count();
             if count < 50 {
                 return None;

@@ -64,7 +64,7 @@ pub fn outline_offset(
         .iter()
         .zip(poses)
         .filter_map(|(frame, pose)| {
-            let region = filled_screen_region(frame, hint.seed_for(spec, pose), config);
+            let region = filled_screen_region(spec, frame, hint.seed_for(spec, pose), config);
             let rays: Vec<Vector3<f64>> = (0..w * h)
                 .filter(|&i| on_mask_edge(&region, i, w, h))
                 .map(|i| pixel_ray(spec, pose, (i % w) as f64, (i / w) as f64).1)

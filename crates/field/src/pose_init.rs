@@ -179,7 +179,7 @@ pub fn screen_in_camera_around(
     if normal.dot(&plane.origin) < 0.0 {
         normal = -normal;
     }
-    let region = filled_screen_region(frame, mask_seed, config);
+    let region = filled_screen_region(spec, frame, mask_seed, config);
     let w = spec.width as usize;
     // The image's x axis on the plane gives the in-plane basis the rectangle is found in.
     let ex = {

@@ -1,8 +1,9 @@
 //! An operator's prompt for where the screen is, as SAM takes one (paper, section 5.1): a
 //! point on the screen, or its four approximate corners, in one frame. The automatic finder
 //! ([`crate::slab::screen_mask`]) looks for the dark region the sensor aims at against a
-//! brighter wall; a prompt serves the scenes where that fails (a specular steel or a glass
-//! wall as dark as the panel, clutter around the screen, a screen off the image centre).
+//! brighter wall, or for the region standing in front of a wall as dark as the panel (steel,
+//! glass); a prompt serves the scenes where both fail (a panel flush with a dark wall,
+//! clutter around the screen, a screen off the image centre).
 //!
 //! A prompt is given in one frame's pixels and placed in the world once
 //! ([`ScreenHint::resolve`]): a point at the depth measured under it, corners on the plane

@@ -6,10 +6,12 @@
 //!
 //! The slab is found in the data ([`ScreenSlab::estimate`]): the screen is the dark region the
 //! sensor aims at (its outline in amplitude), and its plane is fitted to the depth of that
-//! region's pixels over all frames, each weighted by its amplitude squared. Depth alone cannot
-//! separate the screen from the wall: at 11.78 MHz one radian of phase is two metres, so a
-//! dark panel's single-pixel depth is noisy by about ten centimetres, and 20 cm of depth moves
-//! the phase by only 0.1 rad.
+//! region's pixels over all frames, each weighted by its amplitude squared. A pixel's depth
+//! alone separates the screen from the wall poorly: at 11.78 MHz one radian of phase is two
+//! metres, so a dark panel's single-pixel depth is noisy by about ten centimetres, and 20 cm
+//! of depth moves the phase by only 0.1 rad. So the outline is read in amplitude, and only
+//! where the wall is no brighter than the panel (steel, glass) in depth averaged over 3 x 3
+//! pixels and measured against the wall's plane ([`crate::depth_mask`]).
 
 use std::collections::VecDeque;
 
@@ -19,6 +21,7 @@ use nirf_tof::phasor::PhaseOutputs;
 use nirf_tof::{PhaseFrame, Pose, SensorSpec};
 use serde::{Deserialize, Serialize};
 
+use crate::depth_mask::{DepthRefusal, depth_screen_mask};
 use crate::error::{FieldError, Result};
 use crate::outline_depth::{PlaneAxes, outline_offset};
 use crate::screen_prompt::{MaskSeed, ScreenHint, ScreenPrompt, inside_convex};
@@ -138,22 +141,30 @@ pub fn pixel_ray(spec: &SensorSpec, pose: &Pose, u: f64, v: f64) -> (Vector3<f64
 /// - [`MaskSeed::Centre`] and [`MaskSeed::Pixel`]: the dark region around the image centre or
 ///   the pixel, flood-filled over pixels darker than the geometric mean of the seed window's
 ///   and the border's amplitude (and at most `max_over_centre` times the seed window's), then
-///   eroded. Empty when the border is not brighter than the seed window, or the region
-///   reaches the image's edge (no outline to find).
+///   eroded. Where the border is not twice as bright as the seed window (a steel or glass
+///   wall), the region around the seed that stands in front of the background's plane in
+///   depth instead ([`crate::depth_mask`]). Empty when neither outlines the screen, or the
+///   region reaches the image's edge (no outline to find).
 /// - [`MaskSeed::Polygon`] (a corner prompt): the valid pixels inside the quadrilateral at
 ///   most 1.3 times as bright as its median, eroded by a pixel; the operator's corners stand
 ///   for the outline, so a wall as dark as the panel does not matter.
 /// - [`MaskSeed::Outside`]: an empty mask.
-pub fn screen_mask(frame: &PhaseFrame, seed: MaskSeed, config: &SlabConfig) -> Vec<bool> {
-    try_screen_mask(frame, seed, config)
+pub fn screen_mask(
+    spec: &SensorSpec,
+    frame: &PhaseFrame,
+    seed: MaskSeed,
+    config: &SlabConfig,
+) -> Vec<bool> {
+    try_screen_mask(spec, frame, seed, config)
         .unwrap_or_else(|_| vec![false; frame.width as usize * frame.height as usize])
 }
 
 /// Why a frame gave no screen mask (see [`screen_mask`]).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum MaskRefusal {
-    /// The image's border is not at least twice as bright as the seed window: nothing
-    /// brighter around the screen to outline it against.
+    /// The image's border is neither twice as bright as the seed window nor, in depth,
+    /// [`crate::depth_mask::MIN_DEPTH_GAP_M`] behind it: nothing brighter or farther around
+    /// the screen to outline it against.
     NoContrast,
     /// The dark region reaches the image's edge: the screen does not fit in the view, or
     /// the background is as dark as the panel.
@@ -166,12 +177,12 @@ pub enum MaskRefusal {
 
 /// [`screen_mask`], saying why a frame gives no mask.
 pub fn try_screen_mask(
+    spec: &SensorSpec,
     frame: &PhaseFrame,
     seed: MaskSeed,
     config: &SlabConfig,
 ) -> std::result::Result<Vec<bool>, MaskRefusal> {
     let (w, h) = (frame.width as usize, frame.height as usize);
-    let n = w * h;
     let median = |mut v: Vec<f32>| -> f32 {
         if v.is_empty() {
             return 0.0;
@@ -205,9 +216,26 @@ pub fn try_screen_mask(
         border.push(frame.amplitude[v * w + w - 1]);
     }
     let (a_screen, a_wall) = (median(centre), median(border));
-    let mut mask = vec![false; n];
     if a_wall < 2.0 * a_screen.max(1.0) {
-        return Err(MaskRefusal::NoContrast);
+        // Nothing brighter around the screen: a steel or glass wall. Its depth may still
+        // outline it.
+        let mut mask = depth_screen_mask(
+            spec,
+            frame,
+            (cu, cv),
+            r,
+            config.max_over_centre * a_screen.max(1.0),
+        )
+        .map_err(|why| match why {
+            DepthRefusal::NoStep => MaskRefusal::NoContrast,
+            DepthRefusal::ReachesEdge => MaskRefusal::ReachesEdge,
+        })?;
+        erode_mask(&mut mask, w, h, config.erode_px);
+        return if mask.iter().any(|&m| m) {
+            Ok(mask)
+        } else {
+            Err(MaskRefusal::Empty)
+        };
     }
     // The plain panel only: the specular pattern's pixels read farther (the amplitude-related
     // depth error) in a pattern that moves with the sensor.
@@ -215,25 +243,8 @@ pub fn try_screen_mask(
         .sqrt()
         .min(config.max_over_centre * a_screen.max(1.0));
     let dark = |i: usize| frame.valid[i] && frame.amplitude[i] < threshold;
-    let mut queue = VecDeque::new();
-    let start = cv * w + cu;
-    if dark(start) {
-        mask[start] = true;
-        queue.push_back(start);
-    }
-    while let Some(i) = queue.pop_front() {
-        let (u, v) = (i % w, i / w);
-        if u == 0 || v == 0 || u + 1 == w || v + 1 == h {
-            // The dark region reaches the image's edge: no outline to trust in this frame.
-            return Err(MaskRefusal::ReachesEdge);
-        }
-        for j in neighbours4(i, w, h) {
-            if !mask[j] && dark(j) {
-                mask[j] = true;
-                queue.push_back(j);
-            }
-        }
-    }
+    // A dark region reaching the image's edge leaves no outline to trust in this frame.
+    let mut mask = flood_region(w, h, cv * w + cu, dark).ok_or(MaskRefusal::ReachesEdge)?;
     erode_mask(&mut mask, w, h, config.erode_px);
     if mask.iter().any(|&m| m) {
         Ok(mask)
@@ -272,6 +283,35 @@ fn polygon_mask(frame: &PhaseFrame, quad: &[[f64; 2]; 4]) -> Vec<bool> {
         .collect();
     erode_mask(&mut mask, w, h, POLYGON_ERODE_PX);
     mask
+}
+
+/// The 4-connected region of the `w` x `h` image around pixel index `start` whose pixels
+/// satisfy `joins` (empty when `start` does not); `None` when it reaches the image's edge.
+pub(crate) fn flood_region(
+    w: usize,
+    h: usize,
+    start: usize,
+    joins: impl Fn(usize) -> bool,
+) -> Option<Vec<bool>> {
+    let mut mask = vec![false; w * h];
+    let mut queue = VecDeque::new();
+    if joins(start) {
+        mask[start] = true;
+        queue.push_back(start);
+    }
+    while let Some(i) = queue.pop_front() {
+        let (u, v) = (i % w, i / w);
+        if u == 0 || v == 0 || u + 1 == w || v + 1 == h {
+            return None;
+        }
+        for j in neighbours4(i, w, h) {
+            if !mask[j] && joins(j) {
+                mask[j] = true;
+                queue.push_back(j);
+            }
+        }
+    }
+    Some(mask)
 }
 
 /// Takes `by` pixels off the mask's edge (the image's edge counts as outside).
@@ -479,7 +519,7 @@ pub(crate) fn screen_points(
     let mut points: Vec<ScreenPoint> = Vec::new();
     let mut refused: Vec<MaskRefusal> = Vec::new();
     for (frame, pose) in frames.iter().zip(poses) {
-        let mask = match try_screen_mask(frame, hint.seed_for(spec, pose), config) {
+        let mask = match try_screen_mask(spec, frame, hint.seed_for(spec, pose), config) {
             Ok(mask) => mask,
             Err(why) => {
                 refused.push(why);
@@ -498,10 +538,10 @@ pub(crate) fn screen_points(
     if points.len() < 100 {
         let wanted = match hint {
             ScreenHint::Centre => {
-                "a dark region at the image centre, against a brighter background"
+                "a dark region at the image centre, against a brighter or farther background"
             }
             ScreenHint::Point(_) => {
-                "a dark region at the prompt's point, against a brighter background"
+                "a dark region at the prompt's point, against a brighter or farther background"
             }
             ScreenHint::Quad(_) => "valid pixels inside the prompt's corners",
         };
@@ -527,9 +567,9 @@ fn refusal_summary(refused: &[MaskRefusal]) -> String {
         ),
         (
             MaskRefusal::NoContrast,
-            "the image's border is not twice as bright as its centre (the screen fills the \
-             view, or nothing brighter surrounds it: sweep from farther away, or give its \
-             corners as a prompt)",
+            "the image's border is neither twice as bright as its centre nor 5 cm behind it \
+             (the screen fills the view, or nothing brighter or farther surrounds it: sweep \
+             from farther away, or give its corners as a prompt)",
         ),
         (
             MaskRefusal::Empty,

@@ -133,20 +133,29 @@ fn the_plane_and_outline_of_phone_screens_are_found() {
 }
 
 #[test]
-fn a_screen_without_an_outline_is_refused_rather_than_guessed() {
-    // A dark steel wall leaves no brighter background to outline the panel against: the scan
-    // is refused with the reason, not fitted wrongly.
-    let (frames, poses, _, spec) = scan(PanelPreset::Axon30, WallMaterial::Steel, 4);
-    let err = ScreenSlab::estimate(&spec, &frames, &poses, &SlabConfig::default())
-        .expect_err("no outline");
-    let text = err.to_string();
-    assert!(text.contains("no screen in view"), "{err}");
-    // The error says what kept the frames out, and in how many of them.
-    assert!(
-        text.contains("frames without a screen mask: in ")
-            && text.contains("not twice as bright as its centre"),
-        "{err}"
-    );
+fn a_screen_before_a_steel_or_glass_wall_is_outlined_by_its_depth() {
+    // A steel wall returns about as much infrared as the panel, and a glass one passes it
+    // to a surface far behind: no frame's border is twice as bright as the screen, so the
+    // amplitude outlines nothing. The wall stands 15 to 30 cm behind the screen, and what
+    // glass shows a metre farther: the depth outlines it. The steel wall's highlight
+    // crosses the panel and biases its depth, as with a corner prompt below: within 3
+    // degrees and 6 mm (the slab reaches 1 cm in front and 4 cm behind).
+    for (preset, wall, seed) in [
+        (PanelPreset::Axon30, WallMaterial::Steel, 4),
+        (PanelPreset::Axon40, WallMaterial::Glass, 3),
+    ] {
+        let (frames, poses, truth, spec) = scan(preset, wall, seed);
+        let slab = ScreenSlab::estimate(&spec, &frames, &poses, &SlabConfig::default())
+            .expect("the screen outlined in depth");
+        assert_fits(
+            &format!("{preset} on {wall}"),
+            &slab,
+            &truth,
+            3.0,
+            0.006,
+            0.05,
+        );
+    }
 }
 
 #[test]
@@ -214,8 +223,12 @@ fn a_screen_too_large_for_the_view_is_refused_with_what_to_do() {
 #[test]
 fn a_bundle_with_no_screen_in_view_is_refused() {
     let (mut frames, poses, _, spec) = scan(PanelPreset::Axon40, WallMaterial::Paper, 6);
+    // A blank view: every pixel returns the same phasor, so neither amplitude nor depth
+    // outlines anything.
     for f in &mut frames {
         f.amplitude.iter_mut().for_each(|a| *a = 100.0);
+        f.p1.iter_mut().for_each(|p| *p = 100.0);
+        f.p2.iter_mut().for_each(|p| *p = 0.0);
     }
     let err = ScreenSlab::estimate(&spec, &frames, &poses, &SlabConfig::default())
         .expect_err("nothing to fit");
@@ -247,8 +260,8 @@ fn with_prompt(prompt: ScreenPrompt) -> SlabConfig {
 
 #[test]
 fn a_corner_prompt_finds_the_screen_on_a_steel_wall() {
-    // The scan refused above for want of an outline: four approximate corners in one frame
-    // stand for it, and the plane and extent come out as on a bright wall.
+    // The scan outlined in depth above: four approximate corners in one frame stand for the
+    // outline as well, and the plane and extent come out as on a bright wall.
     let (frames, poses, truth, spec) = scan(PanelPreset::Axon30, WallMaterial::Steel, 4);
     // Corners listed out of order: the prompt takes them in any order.
     let c = clicked_corners(&truth, &spec, &poses[30]);

@@ -50,7 +50,7 @@ pub struct EvalArgs {
     #[arg(long = "group")]
     groups: Vec<String>,
     /// Only the row with this name within those groups (repeatable), as `table.md` names it:
-    /// `fold4`, `wall concrete`, `550 lux`, `without S1`, ...
+    /// `fold4`, `wall cement`, `550 lux`, `without S1`, ...
     #[arg(long = "row")]
     rows: Vec<String>,
     /// A TOML file whose `[detect]` section sets the detector's thresholds, as for

@@ -190,7 +190,7 @@ fn the_detectors_thresholds_come_from_a_settings_file_and_a_mistyped_key_is_refu
 }
 
 #[test]
-fn four_corners_find_the_screen_on_a_steel_wall_where_the_finder_alone_cannot() {
+fn a_screen_on_a_steel_wall_is_found_by_its_depth_or_by_four_corners() {
     let dir = tempfile::tempdir().expect("tmp");
     let scan = simulate_with(
         dir.path(),
@@ -206,13 +206,27 @@ fn four_corners_find_the_screen_on_a_steel_wall_where_the_finder_alone_cannot() 
             "120",
         ],
     );
-    let out = nirf(&["detect", &scan, "--stages", "s1", "--json"]);
-    assert!(!out.status.success());
-    assert!(text(&out).contains("no screen in view"), "{}", text(&out));
-    // An operator's clicks on frame 60: the truth's corners, a few pixels off, out of order.
     let truth: serde_json::Value =
         serde_json::from_slice(&std::fs::read(dir.path().join("steel.truth.json")).expect("truth"))
             .expect("truth JSON");
+    // The steel wall is no brighter than the panel, so the finder outlines the screen in
+    // depth: the wall stands 15 to 30 cm behind it.
+    let out = nirf(&["detect", &scan, "--stages", "s1", "--json"]);
+    assert!(out.status.success(), "{}", text(&out));
+    // Within 13 mm, under a tenth of the screen's width: the grid's corners, not the camera's
+    // position, which is checked to 8 mm below.
+    let assert_corners = |found: &serde_json::Value, how: &str| {
+        for k in 0..4 {
+            let d = distance(
+                &found["screen"]["corners_m"][k],
+                &truth["screen"]["corners_m"][k],
+            );
+            assert!(d < 0.013, "corner {k} off by {d} m {how}: {found}");
+        }
+    };
+    let found: serde_json::Value = serde_json::from_slice(&out.stdout).expect("JSON");
+    assert_corners(&found, "without a prompt");
+    // An operator's clicks on frame 60: the truth's corners, a few pixels off, out of order.
     let bundle = nirf_tof::Bundle::open(Path::new(&scan)).expect("bundle");
     let pose = bundle.manifest().frames[60].pose.expect("pose");
     let spec = bundle.sensor().clone();
@@ -246,13 +260,7 @@ fn four_corners_find_the_screen_on_a_steel_wall_where_the_finder_alone_cannot() 
     ]);
     assert!(out.status.success(), "{}", text(&out));
     let found: serde_json::Value = serde_json::from_slice(&out.stdout).expect("JSON");
-    for k in 0..4 {
-        let d = distance(
-            &found["screen"]["corners_m"][k],
-            &truth["screen"]["corners_m"][k],
-        );
-        assert!(d < 0.012, "corner {k} off by {d} m: {found}");
-    }
+    assert_corners(&found, "with the corners");
     // The coarse stage has a detection on the camera (the fine stage would weed out the
     // rest).
     let camera = &truth["cameras"][0]["position_m"];
