@@ -220,6 +220,7 @@ fn dilated(mask: &[bool], w: usize, h: usize, by: usize) -> Vec<bool> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use nirf_tof::phasor::phase_from_distance;
     use nirf_tof::sensor::Intrinsics;
 
     /// A 64 x 48 sensor at 11.78 MHz.
@@ -280,9 +281,9 @@ mod tests {
                 (wall_z, wall_amp)
             };
             let distance = z0 / (ray.z - tilt * ray.x);
-            let phase = 4.0 * std::f64::consts::PI * s.modulation_hz * distance / 299_792_458.0;
-            p1.push((amp * phase.cos()) as f32);
-            p2.push((amp * phase.sin()) as f32);
+            let po = PhaseOutputs::from_polar(amp, phase_from_distance(distance, s.modulation_hz));
+            p1.push(po.p1 as f32);
+            p2.push(po.p2 as f32);
         }
         let amplitude = p1.iter().zip(&p2).map(|(a, b)| a.hypot(*b)).collect();
         PhaseFrame {
@@ -361,9 +362,10 @@ mod tests {
             let inside = (32.0 - (u - 31.5).abs()).min(24.0 - (v - 23.5).abs());
             let z = 0.85 - 0.2 * ((inside - 4.0) / 16.0).clamp(0.0, 1.0);
             let ray = unit_ray(&s, i % 64, i / 64);
-            let phase = 4.0 * std::f64::consts::PI * s.modulation_hz * (z / ray.z) / 299_792_458.0;
-            f.p1[i] = (230.0 * phase.cos()) as f32;
-            f.p2[i] = (230.0 * phase.sin()) as f32;
+            let po =
+                PhaseOutputs::from_polar(230.0, phase_from_distance(z / ray.z, s.modulation_hz));
+            f.p1[i] = po.p1 as f32;
+            f.p2[i] = po.p2 as f32;
         }
         assert_eq!(
             depth_screen_mask(&s, &f, (32, 24), 4, 1e9),
