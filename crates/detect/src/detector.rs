@@ -83,6 +83,21 @@ pub struct DetectConfig {
     /// The plain panel the fine stage compares with lies this many cells from the
     /// suspicious point, along each screen axis.
     pub neighbour_offset_cells: f64,
+    /// Before it votes, the fine stage moves the point its rays aim at by up to this much
+    /// along each screen axis, metres, to where the field's return stands highest over the
+    /// plain panel ([`aim_at_return`]); 0 aims at the coarse stage's point.
+    ///
+    /// The coarse stage places a cell's point at the mean of its reflections, one pixel
+    /// each (2.5 mm of panel at half a metre), seen through tracked poses: on AXON40 behind
+    /// glass (seed 1005) the point sat about 2 mm from where the field holds the camera's
+    /// return, and rays through it, grazing a 1.65 mm lens, reached a median contrast of
+    /// 1.20 against 1.36 two millimetres on. Over plain panel the same search lifts the
+    /// median contrast from 0.94-1.00 to 1.02-1.09.
+    pub aim_search_m: f64,
+    /// The step of that search, metres.
+    pub aim_step_m: f64,
+    /// The search weighs at most this many of the cell's time slots, spread over them.
+    pub aim_slots: usize,
     /// A cell holds a camera only when at least this many of its time slots agree, besides
     /// more than half of them ([`holds_camera`]).
     pub min_agreeing_slots: usize,
@@ -100,6 +115,9 @@ impl Default for DetectConfig {
             stages: Stages::default(),
             pose_offset_m: 0.005,
             neighbour_offset_cells: 0.5,
+            aim_search_m: 0.003,
+            aim_step_m: 0.0005,
+            aim_slots: 32,
             min_agreeing_slots: 3,
             min_agreeing_share: 0.05,
         }
@@ -150,11 +168,42 @@ impl<'a> TrainedField<'a> {
     }
 }
 
+impl DetectConfig {
+    /// Checks the fine stage's aim search: a finite, non-negative reach, and a positive
+    /// step giving at most 20 steps each way (41 x 41 points) when the search is on.
+    pub fn check_aim(&self) -> Result<()> {
+        if !(self.aim_search_m.is_finite() && self.aim_search_m >= 0.0) {
+            return Err(DetectError::Invalid {
+                field: "aim_search_m".into(),
+                reason: format!("is {}, expected 0 or more metres", self.aim_search_m),
+            });
+        }
+        if self.aim_search_m > 0.0
+            && !(self.aim_step_m.is_finite()
+                && self.aim_step_m > 0.0
+                && self.aim_search_m / self.aim_step_m <= 20.0)
+        {
+            return Err(DetectError::Invalid {
+                field: "aim_step_m".into(),
+                reason: format!(
+                    "is {}, expected a positive step of at least aim_search_m / 20 = {}",
+                    self.aim_step_m,
+                    self.aim_search_m / 20.0
+                ),
+            });
+        }
+        Ok(())
+    }
+}
+
 /// The fine stage's verdict on one cell.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct CellVerdict {
     /// The suspicious cell.
     pub cell: SuspiciousCell,
+    /// The screen point its rays aimed at, screen coordinates: the coarse stage's point
+    /// moved by the aim search ([`DetectConfig::aim_search_m`]).
+    pub aim_uv: [f64; 2],
     /// Slots whose rays showed the pattern.
     pub agreeing_slots: Vec<usize>,
     /// Every ray's verdict, slot by slot.
@@ -322,6 +371,166 @@ pub fn holds_camera(agreeing: usize, slots: usize, frames: usize, config: &Detec
     agreeing >= floor && 2 * agreeing > slots
 }
 
+/// How far the plain panel the fine stage compares with lies from its point, screen
+/// coordinates along u and v.
+fn neighbour_offsets(screen: &Screen, config: &DetectConfig) -> (f64, f64) {
+    (
+        config.neighbour_offset_cells / f64::from(screen.grid.cols),
+        config.neighbour_offset_cells / f64::from(screen.grid.rows),
+    )
+}
+
+/// Where the fine stage reads the plain panel beside screen point `uv`: offsets of `du`
+/// and `dv` (screen coordinates) either way along u and v, less those whose point lies off
+/// the screen. Beyond the panel's edge the field holds the bezel or nothing; a corner
+/// cell of AXON40 behind glass (seed 1006) was confirmed against two such points, a false
+/// camera with 6 of its 11 slots agreeing.
+pub fn plain_panel_offsets(uv: [f64; 2], du: f64, dv: f64) -> Vec<[f64; 2]> {
+    [[du, 0.0], [-du, 0.0], [0.0, dv], [0.0, -dv]]
+        .into_iter()
+        .filter(|o| (0.0..=1.0).contains(&(uv[0] + o[0])) && (0.0..=1.0).contains(&(uv[1] + o[1])))
+        .collect()
+}
+
+/// The candidate aim offsets of the fine stage around screen point `uv`, screen
+/// coordinates, nearest first (so that a tie keeps the nearer point): a square grid of
+/// `step_m` reaching `search_m` along each axis of a `size_m` (width, height) screen. A point
+/// stays at least `margin` (screen coordinates along u and v: the plain panel's offset) from
+/// the screen's edge, or at least gets no nearer it than `uv`: where the panel meets the
+/// bezel the field's return rises (the bottom row's cells of AXON40 behind glass, seed
+/// 1005, all climbed 2 mm towards it without this). Only the zero offset when the search is
+/// off.
+pub fn aim_offsets(
+    uv: [f64; 2],
+    search_m: f64,
+    step_m: f64,
+    size_m: [f64; 2],
+    margin: [f64; 2],
+) -> Vec<[f64; 2]> {
+    let steps = if search_m > 0.0 && step_m > 0.0 {
+        (search_m / step_m + 1e-9).floor() as i64
+    } else {
+        0
+    };
+    let [w, h] = size_m;
+    let inside = |x: f64, from: f64, margin: f64| -> bool {
+        (margin..=1.0 - margin).contains(&x) || (x - 0.5).abs() <= (from - 0.5).abs()
+    };
+    let mut offsets: Vec<[f64; 2]> = Vec::new();
+    for j in -steps..=steps {
+        for i in -steps..=steps {
+            let o = [i as f64 * step_m / w, j as f64 * step_m / h];
+            if inside(uv[0] + o[0], uv[0], margin[0]) && inside(uv[1] + o[1], uv[1], margin[1]) {
+                offsets.push(o);
+            }
+        }
+    }
+    offsets.sort_by(|a, b| {
+        (a[0] * w)
+            .hypot(a[1] * h)
+            .total_cmp(&(b[0] * w).hypot(b[1] * h))
+    });
+    offsets
+}
+
+/// Which candidate aim wins: the one whose contrasts (one per time slot) have the highest
+/// median; the first of equals. `None` when no candidate has any.
+pub fn best_aim(contrasts: &[Vec<f64>]) -> Option<usize> {
+    let mut best: Option<(f64, usize)> = None;
+    for (k, cs) in contrasts.iter().enumerate() {
+        let mut cs: Vec<f64> = cs.iter().copied().filter(|c| !c.is_nan()).collect();
+        if cs.is_empty() {
+            continue;
+        }
+        cs.sort_by(f64::total_cmp);
+        let median = cs[cs.len() / 2];
+        if best.is_none_or(|(m, _)| median > m) {
+            best = Some((median, k));
+        }
+    }
+    best.map(|(_, k)| k)
+}
+
+/// Where the fine stage aims at `cell`: of the points [`aim_offsets`] gives around the
+/// coarse stage's point, the one whose rays' return, over that of the plain panel around the
+/// coarse point, has the highest median ([`best_aim`]) over up to
+/// [`DetectConfig::aim_slots`] of the cell's time slots, spread over them, each traced
+/// from its own pose. Returns the coarse point when the search is off or no ray reaches the
+/// slab.
+pub fn aim_at_return(
+    cell: &SuspiciousCell,
+    screen: &Screen,
+    trained: &TrainedField<'_>,
+    config: &DetectConfig,
+) -> [f64; 2] {
+    let (du, dv) = neighbour_offsets(screen, config);
+    let offsets = aim_offsets(
+        cell.uv,
+        config.aim_search_m,
+        config.aim_step_m,
+        [screen.width_m(), screen.height_m()],
+        [du, dv],
+    );
+    if offsets.len() < 2 || cell.slots.is_empty() || config.aim_slots == 0 {
+        return cell.uv;
+    }
+    let meta = trained.meta;
+    let frames = meta.poses.len();
+    let heldout = heldout_frames(frames);
+    let n = cell.slots.len();
+    let take = config.aim_slots.min(n);
+    let slots: Vec<usize> = (0..take).map(|k| cell.slots[k * n / take]).collect();
+    let neighbours = plain_panel_offsets(cell.uv, du, dv);
+    let mut batch = RayBatch::default();
+    // (slot index in `slots`, neighbour k or offset 4 + k, surface crossing)
+    let mut owners: Vec<(usize, usize, f64)> = Vec::new();
+    for (si, &slot) in slots.iter().enumerate() {
+        let Some(pose) = meta.poses.get(slot) else {
+            continue;
+        };
+        let code = time_code_frame(slot, &heldout, frames) as i64;
+        for (k, o) in neighbours.iter().chain(&offsets).enumerate() {
+            let target = screen.world_of_uv([cell.uv[0] + o[0], cell.uv[1] + o[1]], 0.0);
+            if let Some(surface_t) = push_ray(&mut batch, &meta.slab, pose, &target, code) {
+                owners.push((si, k, surface_t));
+            }
+        }
+    }
+    if batch.is_empty() {
+        return cell.uv;
+    }
+    let totals: Vec<f64> = trained
+        .query(&batch)
+        .iter()
+        .zip(&owners)
+        .map(|(p, o)| test_profile(p, o.2, &config.pattern).return_total)
+        .collect();
+    // Each slot's plain panel: the median of its neighbours, as `shows_camera` takes it.
+    let mut base = vec![f64::NAN; slots.len()];
+    for (si, b) in base.iter_mut().enumerate() {
+        let mut around: Vec<f64> = owners
+            .iter()
+            .zip(&totals)
+            .filter(|(o, _)| o.0 == si && o.1 < neighbours.len())
+            .map(|(_, &t)| t)
+            .collect();
+        if !around.is_empty() {
+            around.sort_by(f64::total_cmp);
+            *b = around[around.len() / 2];
+        }
+    }
+    let mut contrasts: Vec<Vec<f64>> = vec![Vec::new(); offsets.len()];
+    for (o, &t) in owners.iter().zip(&totals) {
+        let b = base[o.0];
+        if o.1 >= neighbours.len() && b > 0.0 {
+            contrasts[o.1 - neighbours.len()].push(t / b);
+        }
+    }
+    best_aim(&contrasts).map_or(cell.uv, |k| {
+        [cell.uv[0] + offsets[k][0], cell.uv[1] + offsets[k][1]]
+    })
+}
+
 /// Traces the rays of every slot of `cell` (and of the plain panel beside it) and votes.
 fn fine_stage(
     cell: &SuspiciousCell,
@@ -333,13 +542,11 @@ fn fine_stage(
     let frames = meta.poses.len();
     let heldout = heldout_frames(frames);
     let slab = &meta.slab;
-    let (du, dv) = (
-        config.neighbour_offset_cells / f64::from(screen.grid.cols),
-        config.neighbour_offset_cells / f64::from(screen.grid.rows),
-    );
-    let points: Vec<Vector3<f64>> = [[0.0, 0.0], [du, 0.0], [-du, 0.0], [0.0, dv], [0.0, -dv]]
-        .iter()
-        .map(|o| screen.world_of_uv([cell.uv[0] + o[0], cell.uv[1] + o[1]], 0.0))
+    let (du, dv) = neighbour_offsets(screen, config);
+    let aim = aim_at_return(cell, screen, trained, config);
+    let points: Vec<Vector3<f64>> = std::iter::once([0.0, 0.0])
+        .chain(plain_panel_offsets(aim, du, dv))
+        .map(|o| screen.world_of_uv([aim[0] + o[0], aim[1] + o[1]], 0.0))
         .collect();
     let mut batch = RayBatch::default();
     // (slot, group, index within the group, surface crossing)
@@ -401,6 +608,7 @@ fn fine_stage(
     let camera = holds_camera(agreeing_slots.len(), cell.slots.len(), frames, config);
     CellVerdict {
         cell: cell.clone(),
+        aim_uv: aim,
         agreeing_slots,
         rays,
         camera,
@@ -437,6 +645,7 @@ pub fn detect(
             reason: format!("{} frames but {} poses", frames.len(), poses.len()),
         });
     }
+    config.check_aim()?;
     if config.stages.s2 && field.is_none() {
         return Err(DetectError::Invalid {
             field: "stages".into(),
@@ -517,12 +726,12 @@ pub fn detect(
 
 /// The detected camera of a confirmed cell, on the screen's plane.
 fn camera_of(v: &CellVerdict, screen: &Screen) -> DetectedCamera {
-    let p = screen.world_of_uv(v.cell.uv, 0.0);
+    let p = screen.world_of_uv(v.aim_uv, 0.0);
     let slots = v.cell.slots.len() as u32;
     let agreeing = v.agreeing_slots.len() as u32;
     DetectedCamera {
         position_m: [p.x, p.y, p.z],
-        screen_uv: Some(v.cell.uv),
+        screen_uv: Some(v.aim_uv),
         cell: v.cell.cell,
         confidence: f64::from(agreeing) / f64::from(slots.max(1)),
         votes: Votes {

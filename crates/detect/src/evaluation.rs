@@ -243,7 +243,7 @@ pub struct ScanOutcome {
 pub struct FineCellRecord {
     /// The cell.
     pub cell: Cell,
-    /// Its point on the screen, screen coordinates.
+    /// The screen point the fine stage's rays aimed at, screen coordinates.
     pub uv: [f64; 2],
     /// Time slots the coarse stage gave it.
     pub slots: u32,
@@ -282,7 +282,7 @@ impl FineCellRecord {
         };
         Self {
             cell: verdict.cell.cell,
-            uv: verdict.cell.uv,
+            uv: verdict.aim_uv,
             slots: verdict.cell.slots.len() as u32,
             agreeing: verdict.agreeing_slots.len() as u32,
             camera: verdict.camera,

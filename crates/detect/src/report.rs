@@ -254,7 +254,7 @@ pub fn run_report(
         .take(3)
         .filter_map(|c| {
             let v = run.verdicts.iter().find(|v| v.cell.cell == c.cell)?;
-            Some((v.cell.uv, v.agreeing_slots.clone()))
+            Some((v.aim_uv, v.agreeing_slots.clone()))
         })
         .collect();
     if shown.is_empty() {

@@ -1,12 +1,13 @@
 //! The detector's stages on hand-made screens and views: the per-view homography against
 //! exact ray casting, the coarse stage finding a blob that stays put on the screen among
 //! ones that move, or beyond a streak that cuts the panel's dark region in two, and the
-//! combined filter's per-frame filters.
+//! combined filter's per-frame filters and the fine stage's aim search.
 
 use nalgebra::Vector3;
+use nirf_detect::DetectConfig;
 use nirf_detect::baseline::{BaselineConfig, frame_candidates};
 use nirf_detect::coarse::{CoarseConfig, View, coarse_stage};
-use nirf_detect::detector::Stages;
+use nirf_detect::detector::{Stages, aim_offsets, best_aim, plain_panel_offsets};
 use nirf_detect::grid::ReflectionGrid;
 use nirf_detect::screen::Screen;
 use nirf_field::ScreenSlab;
@@ -382,4 +383,105 @@ fn a_cell_holds_a_camera_on_a_majority_of_at_least_three_agreeing_slots_and_a_sh
     };
     assert!(holds_camera(2, 3, 120, &paper));
     assert!(!holds_camera(2, 4, 120, &paper));
+}
+
+#[test]
+fn the_aim_search_covers_its_square_nearest_first_and_keeps_off_the_screen_edge() {
+    // A 156 x 72 mm screen, 3 mm each way in 0.5 mm steps: 13 x 13 points in the middle.
+    let size = [0.156, 0.072];
+    let margin = [0.05, 0.1];
+    let middle = aim_offsets([0.5, 0.5], 0.003, 0.0005, size, margin);
+    assert_eq!(middle.len(), 169);
+    assert_eq!(middle[0], [0.0, 0.0]);
+    let mm = |o: &[f64; 2]| (o[0] * size[0]).hypot(o[1] * size[1]) * 1e3;
+    assert!(middle.windows(2).all(|p| mm(&p[0]) <= mm(&p[1]) + 1e-9));
+    let far = middle.iter().map(mm).fold(0.0, f64::max);
+    assert!((far - 3.0 * 2f64.sqrt()).abs() < 1e-6, "farthest {far} mm");
+
+    // 2 mm inside the margin along v (0.1 + 0.0278): only 2 mm of the 3 towards the edge.
+    let v = 0.1 + 0.002 / size[1];
+    let near_top = aim_offsets([0.5, v], 0.003, 0.0005, size, margin);
+    assert_eq!(near_top.len(), 13 * 11);
+    assert!(near_top.iter().all(|o| v + o[1] >= margin[1] - 1e-12));
+
+    // Already past the margin: no point gets nearer the edge, points further in stay.
+    let v = 0.93;
+    let past = aim_offsets([0.5, v], 0.003, 0.0005, size, margin);
+    assert_eq!(past.len(), 13 * 7);
+    assert!(past.iter().all(|o| o[1] <= 1e-12));
+
+    // Off: the point itself only.
+    assert_eq!(
+        aim_offsets([0.5, 0.5], 0.0, 0.0005, size, margin),
+        vec![[0.0, 0.0]]
+    );
+}
+
+#[test]
+fn the_aim_with_the_highest_median_contrast_wins_and_the_nearer_of_equals() {
+    let contrasts = vec![
+        vec![1.0, 1.1, 1.2],
+        // One high outlier does not carry a point: its median is 1.0.
+        vec![5.0, 1.0, 0.9],
+        vec![1.3, 1.25, 1.1],
+        vec![1.25, 1.3, 1.1],
+        vec![],
+        vec![f64::NAN],
+    ];
+    assert_eq!(best_aim(&contrasts), Some(2));
+    assert_eq!(best_aim(&[vec![], vec![f64::NAN]]), None);
+}
+
+#[test]
+fn a_bad_aim_search_is_refused_by_name() {
+    let ok = DetectConfig::default();
+    assert!(ok.check_aim().is_ok());
+    let negative = DetectConfig {
+        aim_search_m: -0.001,
+        ..DetectConfig::default()
+    };
+    let err = negative
+        .check_aim()
+        .expect_err("a negative reach is refused")
+        .to_string();
+    assert!(
+        err.contains("aim_search_m") && err.contains("-0.001"),
+        "{err}"
+    );
+    let too_fine = DetectConfig {
+        aim_step_m: 0.0001,
+        ..DetectConfig::default()
+    };
+    let err = too_fine
+        .check_aim()
+        .expect_err("a step giving over 20 steps is refused")
+        .to_string();
+    assert!(
+        err.contains("aim_step_m") && err.contains("0.00015"),
+        "{err}"
+    );
+    let off = DetectConfig {
+        aim_search_m: 0.0,
+        aim_step_m: 0.0,
+        ..DetectConfig::default()
+    };
+    assert!(off.check_aim().is_ok());
+}
+
+#[test]
+fn the_plain_panel_beside_a_point_is_read_on_the_screen_only() {
+    let (du, dv) = (0.05, 0.1);
+    assert_eq!(
+        plain_panel_offsets([0.5, 0.5], du, dv),
+        vec![[du, 0.0], [-du, 0.0], [0.0, dv], [0.0, -dv]]
+    );
+    // A bottom-left corner cell keeps the points to its right and above it.
+    assert_eq!(
+        plain_panel_offsets([0.038, 0.925], du, dv),
+        vec![[du, 0.0], [0.0, -dv]]
+    );
+    assert_eq!(
+        plain_panel_offsets([0.97, 0.05], du, dv),
+        vec![[-du, 0.0], [0.0, dv]]
+    );
 }
