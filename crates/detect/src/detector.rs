@@ -98,6 +98,12 @@ pub struct DetectConfig {
     pub aim_step_m: f64,
     /// The search weighs at most this many of the cell's time slots, spread over them.
     pub aim_slots: usize,
+    /// A cell seen in fewer time slots keeps the coarse stage's point. The median of a few
+    /// slots' contrasts, maximised over 169 points, finds noise: on camera-free Fold4 scans
+    /// (seeds 1000-1004) the search lifted cells of 3 to 7 slots to medians of 1.23 to 1.43,
+    /// one of 6 slots to 5 agreeing, a slot short of a false alarm. Cameras are seen in 20
+    /// to 76 slots of 120 frames.
+    pub aim_min_slots: usize,
     /// A cell holds a camera only when at least this many of its time slots agree, besides
     /// more than half of them ([`holds_camera`]).
     pub min_agreeing_slots: usize,
@@ -118,6 +124,7 @@ impl Default for DetectConfig {
             aim_search_m: 0.003,
             aim_step_m: 0.0005,
             aim_slots: 32,
+            aim_min_slots: 12,
             min_agreeing_slots: 3,
             min_agreeing_share: 0.05,
         }
@@ -455,8 +462,8 @@ pub fn best_aim(contrasts: &[Vec<f64>]) -> Option<usize> {
 /// coarse stage's point, the one whose rays' return, over that of the plain panel around the
 /// coarse point, has the highest median ([`best_aim`]) over up to
 /// [`DetectConfig::aim_slots`] of the cell's time slots, spread over them, each traced
-/// from its own pose. Returns the coarse point when the search is off or no ray reaches the
-/// slab.
+/// from its own pose. Returns the coarse point when the search is off, the cell has fewer
+/// than [`DetectConfig::aim_min_slots`] slots, or no ray reaches the slab.
 pub fn aim_at_return(
     cell: &SuspiciousCell,
     screen: &Screen,
@@ -471,7 +478,8 @@ pub fn aim_at_return(
         [screen.width_m(), screen.height_m()],
         [du, dv],
     );
-    if offsets.len() < 2 || cell.slots.is_empty() || config.aim_slots == 0 {
+    if offsets.len() < 2 || cell.slots.len() < config.aim_min_slots.max(1) || config.aim_slots == 0
+    {
         return cell.uv;
     }
     let meta = trained.meta;
