@@ -85,14 +85,19 @@ pub struct DetectArgs {
 
 /// The detector's settings: its defaults, then the `[detect]` section of `file`, then the
 /// `NIRF__DETECT__` variables among `env`. An unknown key or a value of the wrong type is an
-/// error naming the file key or variable.
+/// error naming the file key or variable, and so is an aim search the detector would
+/// refuse ([`DetectConfig::check_aim`]), before any scan is read.
 pub fn load_detect_config(
     file: Option<&Path>,
     env: impl IntoIterator<Item = (String, String)>,
 ) -> anyhow::Result<DetectConfig> {
-    nirf_settings::Layers::new(&[("detect", "")])
+    let config: DetectConfig = nirf_settings::Layers::new(&[("detect", "")])
         .load(file, env, &[])
-        .context("loading the detector's settings")
+        .context("loading the detector's settings")?;
+    config
+        .check_aim()
+        .context("checking the detector's settings")?;
+    Ok(config)
 }
 
 /// Reads every frame and pose of a bundle, its poses smoothed as tracking or as given
@@ -268,4 +273,24 @@ pub fn run(args: DetectArgs) -> anyhow::Result<()> {
         }
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::load_detect_config;
+
+    #[test]
+    fn an_aim_search_the_detector_would_refuse_is_refused_at_loading() {
+        let env = |k: &str, v: &str| vec![(k.to_string(), v.to_string())];
+        let ok = load_detect_config(None, env("NIRF__DETECT__AIM_SEARCH_M", "0.002"))
+            .expect("a 2 mm search loads");
+        assert!((ok.aim_search_m - 0.002).abs() < 1e-12);
+        let err = load_detect_config(None, env("NIRF__DETECT__AIM_STEP_M", "0.00001"))
+            .expect_err("a step giving 300 steps is refused");
+        let text = format!("{err:#}");
+        assert!(
+            text.contains("aim_step_m") && text.contains("0.00001"),
+            "{text}"
+        );
+    }
 }
