@@ -635,3 +635,47 @@ fn the_compose_stack_configures_each_service_as_its_loader_reads_it() {
     }
     assert_eq!(ran.len(), 4, "migrate, ingest, worker and api: {ran:?}");
 }
+
+#[test]
+fn the_evaluation_job_s_objects_are_all_listed_and_pass_the_kubernetes_schemas_strictly() {
+    let dir = repo().join("deploy/eval");
+    let kustomization = &documents(&dir.join("kustomization.yaml"))[0];
+    let listed: BTreeSet<String> = kustomization["resources"]
+        .as_array()
+        .expect("resources")
+        .iter()
+        .map(|r| str_of(r, "resource").to_owned())
+        .collect();
+    let on_disk: BTreeSet<String> = std::fs::read_dir(&dir)
+        .expect("deploy/eval")
+        .map(|e| e.expect("entry").file_name().to_string_lossy().into_owned())
+        .filter(|n| n.ends_with(".yaml") && n != "kustomization.yaml")
+        .collect();
+    assert_eq!(listed, on_disk, "deploy/eval: resources against *.yaml");
+    let kinds: BTreeSet<String> = listed
+        .iter()
+        .flat_map(|f| documents(&dir.join(f)))
+        .map(|o| str_of(&o["kind"], "kind").to_owned())
+        .collect();
+    assert_eq!(
+        kinds,
+        BTreeSet::from(["Job".to_owned(), "PersistentVolumeClaim".to_owned()])
+    );
+    let python = nirf_tests::python();
+    let out = std::process::Command::new(&python)
+        .args(["-m", "kubernetes_validate", "--strict", "-k", "1.30.0"])
+        .args(&listed)
+        .current_dir(&dir)
+        .output()
+        .unwrap_or_else(|e| panic!("{python}: {e}"));
+    let text = format!(
+        "{}{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(
+        out.status.success(),
+        "kubernetes-validate (scripts/test installs it) refused deploy/eval:\n{text}"
+    );
+    assert_eq!(text.matches(" passed for resource ").count(), 2, "{text}");
+}

@@ -88,7 +88,17 @@ pub struct Condition {
     pub scene: SceneConfig,
     /// The stages NIRF runs (only the ablation drops one).
     pub stages: Stages,
+    /// Added to the run's seeds for this row's scans. Rows share their seeds (0) so that
+    /// rows that change one setting compare the same placements, except where two rows would
+    /// then simulate the same scans: the field study's cameras 9 and 10, 8 and 12, 14 and 15
+    /// share lens and field of view, and each field-study camera `id` takes its own seeds
+    /// from `id` x [`FIELD_STUDY_SEED_STRIDE`].
+    pub seed_offset: u64,
 }
+
+/// How far apart the field-study cameras' seeds lie (camera `id`'s scans use the run's
+/// seeds plus `id` times this).
+pub const FIELD_STUDY_SEED_STRIDE: u64 = 1_000_000;
 
 fn condition(group: Group, name: impl Into<String>, scene: SceneConfig) -> Condition {
     Condition {
@@ -96,6 +106,7 @@ fn condition(group: Group, name: impl Into<String>, scene: SceneConfig) -> Condi
         name: name.into(),
         scene,
         stages: Stages::default(),
+        seed_offset: 0,
     }
 }
 
@@ -184,14 +195,16 @@ pub fn conditions(group: Group) -> Vec<Condition> {
             .collect(),
         Group::FieldStudy => (1..=18)
             .map(|id| {
-                condition(
+                let mut c = condition(
                     group,
                     format!("tv65 camera {id}"),
                     with(&|s| {
                         s.preset = PanelPreset::Tv65;
                         s.placements = CameraPlacement::field_study(id).into_iter().collect();
                     }),
-                )
+                );
+                c.seed_offset = id as u64 * FIELD_STUDY_SEED_STRIDE;
+                c
             })
             .collect(),
     }

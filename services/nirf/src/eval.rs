@@ -1,6 +1,7 @@
 //! `nirf eval`: the evaluation suite of `evaluation.md`. Every row's scans are simulated
 //! from their seeds, detected by each method, and only then scored against their truth.
 
+use std::collections::{HashMap, HashSet};
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
@@ -75,7 +76,8 @@ pub struct EvalArgs {
     /// threshold for cells off a camera (their highest contrast 1.18 against 1.08).
     #[arg(long)]
     iters: Option<usize>,
-    /// Seed of the first scan of every row; scan k uses seed + k.
+    /// Seed of the first scan of every row; scan k uses seed + k (field-study camera `id`:
+    /// seed + id x 1,000,000 + k, since some of its cameras are alike).
     #[arg(long, default_value_t = 1000)]
     seed: u64,
     /// NIRF's stages on every row but the ablation's (which sets its own): s1, s2 or s1,s2.
@@ -88,9 +90,11 @@ pub struct EvalArgs {
     /// Compute device for the fields: flex (CPU), cuda, wgpu.
     #[arg(long, default_value = "flex")]
     device: String,
-    /// Run only share K of N of the scans (`K/N`, K from 0): scan i of the plan (rows in
-    /// order, then seeds) is this run's when i mod N = K. Shards writing into one `--out`
-    /// (a shared volume, one Kubernetes Indexed Job pod each) fill in one table.
+    /// Run only share K of N of the scans (`K/N`, K from 0): the plan's distinct scans
+    /// (rows in order, then seeds; rows that simulate one scan, such as the ablation's and
+    /// AXON40's, share it and its field) are numbered in order of first appearance, and scan
+    /// j is this run's when j mod N = K. Shards writing into one `--out` (a shared volume,
+    /// one Kubernetes Indexed Job pod each) fill in one table, each field trained once.
     #[arg(long, value_name = "K/N")]
     shard: Option<String>,
     /// Skip the scans whose records are already under `--out` (from an interrupted run or
@@ -101,6 +105,12 @@ pub struct EvalArgs {
     /// directories copied together).
     #[arg(long, conflicts_with_all = ["shard", "resume"])]
     merge: bool,
+    /// Run nothing: print what this run (with `--shard` and `--resume` as given) would do,
+    /// row by row: the scans, the records already under `--out`, the records to run, and
+    /// the fields to train (rows that simulate one scan share its field; fields already
+    /// under `--out/fields/` are read back).
+    #[arg(long, conflicts_with = "merge")]
+    plan: bool,
 }
 
 /// What a scan's record was produced with: records are merged into one table only when
@@ -191,7 +201,7 @@ impl Shard {
         Ok(Shard { index, count })
     }
 
-    /// Whether plan entry `i` is this shard's.
+    /// Whether the plan's distinct scan `i` ([`PlannedScan::scan`]) is this shard's.
     fn owns(self, i: usize) -> bool {
         i % self.count == self.index
     }
@@ -374,6 +384,160 @@ fn run_method(
     }
 }
 
+/// One scan of the plan: a row's scene at one seed.
+struct PlannedScan<'a> {
+    /// Its row.
+    row: &'a Condition,
+    /// Its seed.
+    seed: u64,
+    /// Its records' and bundle's name, `<group>-<row>-<seed>`.
+    name: String,
+    /// The scan it simulates (with a scan id from its settings).
+    sim: SimulationConfig,
+    /// The key of its field in the cache.
+    field_key: String,
+    /// Which of the plan's distinct scans it is, counted in order of first appearance:
+    /// rows that simulate the same scene (the default one is AXON40's panel row, the
+    /// ablation's three rows, the paper wall and 150 lux) share it, and with it one field.
+    scan: usize,
+}
+
+/// The plan of `nirf eval`: every row's `scans` scans in order, seeds from `seed`.
+fn plan_scans<'a>(
+    rows: &'a [Condition],
+    scans: usize,
+    seed: u64,
+    frames: usize,
+    exact_poses: bool,
+    settings: &FitSettings,
+) -> anyhow::Result<Vec<PlannedScan<'a>>> {
+    let mut distinct: HashMap<String, usize> = HashMap::new();
+    let mut plan = Vec::with_capacity(rows.len() * scans);
+    for row in rows {
+        for k in 0..scans {
+            let seed = seed + row.seed_offset + k as u64;
+            let mut sim = SimulationConfig {
+                scene: row.scene.clone(),
+                seed,
+                frames,
+                write_noise_free: false,
+                scan_id: None,
+                tracking: if exact_poses {
+                    crate::simulate::exact_tracking()
+                } else {
+                    nirf_tof::trajectory::TrackingNoise::default()
+                },
+                ..SimulationConfig::default()
+            };
+            // Rows that simulate the same scan get the same scan id, so that a field trained
+            // for one passes the detector's check that it was trained on this scan.
+            let scan_key =
+                cache_key(
+                    &[&serde_json::to_string(&sim).context("describing the simulated scan")?],
+                );
+            sim.scan_id = Some(format!("eval-{scan_key}"));
+            let field_key = cache_key(&[
+                &scan_key,
+                &format!("{:?}", settings.fit),
+                env!("CARGO_PKG_VERSION"),
+            ]);
+            let next = distinct.len();
+            let scan = *distinct.entry(scan_key).or_insert(next);
+            plan.push(PlannedScan {
+                row,
+                seed,
+                name: format!("{}-{}-{seed}", row.group.name(), slug(&row.name)),
+                sim,
+                field_key,
+                scan,
+            });
+        }
+    }
+    Ok(plan)
+}
+
+/// One row's line of [`plan_markdown`].
+struct RowPlan<'a> {
+    row: &'a Condition,
+    scans: usize,
+    /// Records already under `--out`.
+    there: usize,
+    /// Records this run would write.
+    to_run: usize,
+    /// Fields first needed in this row.
+    fields: usize,
+    /// Of those, the ones not stored yet.
+    to_train: usize,
+}
+
+/// What a run would do, as Markdown: a line per row (its scans, the records already there,
+/// the records to run, and the fields first needed in it, with how many of those are to be
+/// trained), then the totals. `to_run` holds (plan entry, method) pairs; `needs_field` says
+/// which of them detect with a field, and `cached` whether the field of a key is stored.
+fn plan_markdown(
+    plan: &[PlannedScan<'_>],
+    methods: &[Method],
+    found: &[Vec<Option<Scored>>],
+    to_run: &[(usize, Method)],
+    needs_field: &dyn Fn(&(usize, Method)) -> bool,
+    cached: &dyn Fn(&str) -> bool,
+) -> String {
+    // The fields this run needs, each counted in the row where it is first needed.
+    let mut seen: HashSet<&str> = HashSet::new();
+    let mut rows: Vec<RowPlan<'_>> = Vec::new();
+    for (i, entry) in plan.iter().enumerate() {
+        let runs: Vec<&(usize, Method)> = to_run.iter().filter(|(k, _)| *k == i).collect();
+        let new_field = runs.iter().any(|r| needs_field(r)) && seen.insert(&entry.field_key);
+        let line = RowPlan {
+            row: entry.row,
+            scans: 1,
+            there: found[i].iter().filter(|r| r.is_some()).count(),
+            to_run: runs.len(),
+            fields: usize::from(new_field),
+            to_train: usize::from(new_field && !cached(&entry.field_key)),
+        };
+        match rows.last_mut() {
+            Some(last) if std::ptr::eq(last.row, entry.row) => {
+                last.scans += line.scans;
+                last.there += line.there;
+                last.to_run += line.to_run;
+                last.fields += line.fields;
+                last.to_train += line.to_train;
+            }
+            _ => rows.push(line),
+        }
+    }
+    let mut text = String::from(
+        "| group | row | scans | records there | records to run | fields first needed | to train |\n| --- | --- | --- | --- | --- | --- | --- |\n",
+    );
+    for r in &rows {
+        text.push_str(&format!(
+            "| {} | {} | {} | {} | {} | {} | {} |\n",
+            r.row.group.name(),
+            r.row.name,
+            r.scans,
+            r.there,
+            r.to_run,
+            r.fields,
+            r.to_train
+        ));
+    }
+    let fields: usize = rows.iter().map(|r| r.fields).sum();
+    let to_train: usize = rows.iter().map(|r| r.to_train).sum();
+    text.push_str(&format!(
+        "\n{} rows, {} scans ({} distinct), {} methods: {} records, {} already there, {} to run; fields: {fields} needed, {} read back, {to_train} to train\n",
+        rows.len(),
+        plan.len(),
+        plan.iter().map(|p| p.scan + 1).max().unwrap_or(0),
+        methods.len(),
+        plan.len() * methods.len(),
+        rows.iter().map(|r| r.there).sum::<usize>(),
+        to_run.len(),
+        fields - to_train,
+    ));
+    text
+}
+
 /// Runs `nirf eval`.
 pub fn run(args: EvalArgs) -> anyhow::Result<()> {
     let start = Instant::now();
@@ -446,28 +610,14 @@ pub fn run(args: EvalArgs) -> anyhow::Result<()> {
         detect: detect_digest,
     };
     let scans_dir = args.out.join("scans");
-    std::fs::create_dir_all(&scans_dir)
-        .with_context(|| format!("creating {}", scans_dir.display()))?;
     // The plan: every row's scans in order, each with its methods' record paths. Records
     // already there are read first, so that one from other settings stops the run before
     // anything is computed.
-    let plan: Vec<(&Condition, u64, String)> = rows
-        .iter()
-        .flat_map(|row| {
-            (0..scans).map(move |k| {
-                let seed = args.seed + k as u64;
-                (
-                    row,
-                    seed,
-                    format!("{}-{}-{seed}", row.group.name(), slug(&row.name)),
-                )
-            })
-        })
-        .collect();
+    let plan = plan_scans(&rows, scans, args.seed, frames, args.exact_poses, &settings)?;
     let record_path =
         |name: &str, method: Method| scans_dir.join(format!("{name}-{}.json", method.name()));
     let mut found: Vec<Vec<Option<Scored>>> = Vec::with_capacity(plan.len());
-    for (_, _, name) in &plan {
+    for PlannedScan { name, .. } in &plan {
         found.push(
             methods
                 .iter()
@@ -480,15 +630,28 @@ pub fn run(args: EvalArgs) -> anyhow::Result<()> {
     } else {
         plan.iter()
             .enumerate()
-            .filter(|(i, _)| shard.owns(*i))
+            .filter(|(_, p)| shard.owns(p.scan))
             .flat_map(|(i, _)| methods.iter().enumerate().map(move |(j, &m)| (i, j, m)))
             .filter(|&(i, j, _)| !(args.resume && found[i][j].is_some()))
             .map(|(i, _, m)| (i, m))
             .collect()
     };
+    let fields_dir = args.out.join("fields");
+    if args.plan {
+        let needs_field = |&(i, m): &(usize, Method)| m == Method::Nirf && plan[i].row.stages.s2;
+        print!(
+            "{}",
+            plan_markdown(&plan, &methods, &found, &to_run, &needs_field, &|key| {
+                fields_dir.join(key).is_dir()
+            })
+        );
+        return Ok(());
+    }
+    std::fs::create_dir_all(&scans_dir)
+        .with_context(|| format!("creating {}", scans_dir.display()))?;
     let work = tempfile::tempdir().context("creating a scratch directory")?;
     let mut fields = FieldCache {
-        dir: args.out.join("fields"),
+        dir: fields_dir,
         trained: 0,
         reused: 0,
     };
@@ -497,7 +660,7 @@ pub fn run(args: EvalArgs) -> anyhow::Result<()> {
     let device = inference_device(&args.device)?;
     let bar = crate::progress::bar(to_run.len() as u64, "eval", "scans");
     let mut ran = 0usize;
-    for (i, (row, seed, name)) in plan.iter().enumerate() {
+    for (i, planned) in plan.iter().enumerate() {
         let mine: Vec<Method> = to_run
             .iter()
             .filter(|(k, _)| *k == i)
@@ -506,35 +669,18 @@ pub fn run(args: EvalArgs) -> anyhow::Result<()> {
         if mine.is_empty() {
             continue;
         }
+        let PlannedScan {
+            row,
+            seed,
+            name,
+            field_key,
+            ..
+        } = planned;
         let seed = *seed;
         bar.set_message(name.clone());
         let bundle_dir = work.path().join(name);
         let truth_path = work.path().join(format!("{name}.truth.json"));
-        let mut sim_config = SimulationConfig {
-            scene: row.scene.clone(),
-            seed,
-            frames,
-            write_noise_free: false,
-            scan_id: None,
-            tracking: if args.exact_poses {
-                crate::simulate::exact_tracking()
-            } else {
-                nirf_tof::trajectory::TrackingNoise::default()
-            },
-            ..SimulationConfig::default()
-        };
-        // Rows that simulate the same scan (the ablation's) get the same scan id, so that a
-        // field trained for one passes the detector's check that it was trained on this scan.
-        let scan_key = cache_key(&[
-            &serde_json::to_string(&sim_config).context("describing the simulated scan")?
-        ]);
-        sim_config.scan_id = Some(format!("eval-{scan_key}"));
-        let field_key = cache_key(&[
-            &scan_key,
-            &format!("{:?}", settings.fit),
-            env!("CARGO_PKG_VERSION"),
-        ]);
-        let sim = Simulator::new(sim_config);
+        let sim = Simulator::new(planned.sim.clone());
         sim.write(&bundle_dir, Some(&truth_path), &|| {})
             .with_context(|| format!("simulating {name}"))?;
         let bundle = Bundle::open(&bundle_dir)
@@ -543,11 +689,11 @@ pub fn run(args: EvalArgs) -> anyhow::Result<()> {
             let t0 = Instant::now();
             // Read back here, outside the scan's own failures: a damaged cache stops the run.
             let field = if method == Method::Nirf && row.stages.s2 {
-                Some(match fields.cached(&field_key, &device)? {
+                Some(match fields.cached(field_key, &device)? {
                     Some(f) => FieldSource::Cached(Box::new(f)),
                     None => FieldSource::Train {
                         cache: &mut fields,
-                        key: &field_key,
+                        key: field_key,
                     },
                 })
             } else {
@@ -605,7 +751,7 @@ pub fn run(args: EvalArgs) -> anyhow::Result<()> {
     }
     // The table holds every record of the plan there is: this run's, an earlier run's and
     // other shards' (records written by a shard since this run began are read now).
-    for (i, (_, _, name)) in plan.iter().enumerate() {
+    for (i, PlannedScan { name, .. }) in plan.iter().enumerate() {
         for (j, &m) in methods.iter().enumerate() {
             if found[i][j].is_none() {
                 found[i][j] = stored_record(&record_path(name, m), &run_settings)?;
@@ -758,5 +904,158 @@ mod tests {
             .to_string();
         assert!(error.contains("\"fold5\""), "{error}");
         assert!(error.contains("fold4 (panels)"), "{error}");
+    }
+
+    fn quick_settings() -> FitSettings {
+        FitSettings {
+            fit: nirf_field::fit::FitSettings::with_iters(10),
+            progress: false,
+        }
+    }
+
+    fn row(group: Group, name: &str) -> Condition {
+        select_rows(conditions(group), &[name.into()])
+            .expect("a row of the suite")
+            .remove(0)
+    }
+
+    #[test]
+    fn rows_that_simulate_one_scan_share_it_and_its_field_and_one_shard_runs_it() {
+        let rows = vec![
+            row(Group::Panels, "axon40"),
+            row(Group::Ablation, "without S1"),
+            row(Group::Walls, "wall steel"),
+            row(Group::Ambient, "150 lux"),
+        ];
+        let plan = plan_scans(&rows, 2, 1000, 60, false, &quick_settings()).expect("a plan");
+        let scans: Vec<usize> = plan.iter().map(|p| p.scan).collect();
+        // AXON40's row, the ablation's and 150 lux are the default scene; the steel wall is not.
+        assert_eq!(scans, [0, 1, 0, 1, 2, 3, 0, 1]);
+        for (a, b) in [(0, 2), (0, 6), (1, 3)] {
+            assert_eq!(plan[a].field_key, plan[b].field_key);
+            assert_eq!(plan[a].sim.scan_id, plan[b].sim.scan_id);
+            assert_ne!(plan[a].name, plan[b].name);
+        }
+        assert_ne!(plan[0].field_key, plan[1].field_key);
+        assert_ne!(plan[0].field_key, plan[4].field_key);
+        // Another fit gives other field keys for the same scans.
+        let other = FitSettings {
+            fit: nirf_field::fit::FitSettings::with_iters(11),
+            progress: false,
+        };
+        let replanned = plan_scans(&rows, 2, 1000, 60, false, &other).expect("a plan");
+        assert_eq!(replanned[0].sim.scan_id, plan[0].sim.scan_id);
+        assert_ne!(replanned[0].field_key, plan[0].field_key);
+        // Each scan, with every row that shares it, belongs to exactly one of two shards.
+        let shards = [Shard { index: 0, count: 2 }, Shard { index: 1, count: 2 }];
+        for entry in &plan {
+            let owners = shards.iter().filter(|s| s.owns(entry.scan)).count();
+            assert_eq!(owners, 1, "{}", entry.name);
+        }
+        let first: Vec<&str> = plan
+            .iter()
+            .filter(|p| shards[0].owns(p.scan))
+            .map(|p| p.name.as_str())
+            .collect();
+        assert_eq!(
+            first,
+            [
+                "panels-axon40-1000",
+                "ablation-without-s1-1000",
+                "walls-wall-steel-1000",
+                "ambient-150-lux-1000"
+            ]
+        );
+    }
+
+    #[test]
+    fn no_two_field_study_cameras_simulate_the_same_scans() {
+        let rows = conditions(Group::FieldStudy);
+        assert_eq!(rows.len(), 18);
+        let plan = plan_scans(&rows, 3, 1000, 60, false, &quick_settings()).expect("a plan");
+        let distinct: HashSet<&str> = plan.iter().map(|p| p.field_key.as_str()).collect();
+        assert_eq!(distinct.len(), 18 * 3);
+        // Cameras 9 and 10 are alike (1 mm lens, 60 degrees): only the seeds tell them apart.
+        let nine = &rows[8];
+        let ten = &rows[9];
+        assert_eq!(nine.scene.placements, ten.scene.placements);
+        let seeds = |name: &str| -> Vec<u64> {
+            plan.iter()
+                .filter(|p| p.row.name == name)
+                .map(|p| p.seed)
+                .collect()
+        };
+        assert_eq!(seeds("tv65 camera 9"), [9_001_000, 9_001_001, 9_001_002]);
+        assert_eq!(
+            seeds("tv65 camera 10"),
+            [10_001_000, 10_001_001, 10_001_002]
+        );
+        // Other groups keep the run's seeds.
+        let panels = conditions(Group::Panels);
+        let plan = plan_scans(&panels[..1], 2, 1000, 60, false, &quick_settings()).expect("plan");
+        assert_eq!(
+            plan.iter().map(|p| p.seed).collect::<Vec<_>>(),
+            [1000, 1001]
+        );
+    }
+
+    #[test]
+    fn the_plan_counts_each_field_once_where_it_is_first_needed() {
+        let rows = vec![
+            row(Group::Panels, "axon40"),
+            row(Group::Ablation, "full"),
+            row(Group::Ablation, "without S2"),
+            row(Group::Walls, "wall steel"),
+        ];
+        let plan = plan_scans(&rows, 2, 1000, 60, false, &quick_settings()).expect("a plan");
+        let methods = [Method::Nirf, Method::CombinedFilter];
+        // One record is there already (AXON40's first scan by the combined filter): it is
+        // not run again, as with --resume.
+        let mut found: Vec<Vec<Option<Scored>>> = vec![vec![None, None]; plan.len()];
+        let outcome = ScanOutcome {
+            group: Group::Panels,
+            condition: "axon40".into(),
+            seed: 1000,
+            method: Method::CombinedFilter,
+            score: nirf_detect::score::ScanScore {
+                cameras: 1,
+                matched: 0,
+                detections: 0,
+                false_positives: 0,
+            },
+            seconds: 1.0,
+            error: None,
+        };
+        found[0][1] = Some((outcome, Vec::new()));
+        let to_run: Vec<(usize, Method)> = (0..plan.len())
+            .flat_map(|i| methods.map(|m| (i, m)))
+            .filter(|&(i, m)| !(i == 0 && m == Method::CombinedFilter))
+            .collect();
+        let needs_field = |&(i, m): &(usize, Method)| m == Method::Nirf && plan[i].row.stages.s2;
+        // The steel wall's second field is stored already.
+        let stored = plan[7].field_key.clone();
+        let text = plan_markdown(&plan, &methods, &found, &to_run, &needs_field, &|key| {
+            key == stored
+        });
+        assert!(
+            text.contains("| panels | axon40 | 2 | 1 | 3 | 2 | 2 |"),
+            "{text}"
+        );
+        assert!(
+            text.contains("| ablation | full | 2 | 0 | 4 | 0 | 0 |"),
+            "{text}"
+        );
+        assert!(
+            text.contains("| ablation | without S2 | 2 | 0 | 4 | 0 | 0 |"),
+            "{text}"
+        );
+        assert!(
+            text.contains("| walls | wall steel | 2 | 0 | 4 | 2 | 1 |"),
+            "{text}"
+        );
+        assert!(
+            text.contains("4 rows, 8 scans (4 distinct), 2 methods: 16 records, 1 already there, 15 to run; fields: 4 needed, 1 read back, 3 to train"),
+            "{text}"
+        );
     }
 }

@@ -541,7 +541,22 @@ fn eval_shards_fill_one_table_and_a_resumed_run_runs_only_what_is_missing() {
     };
     let table = || std::fs::read_to_string(out_dir.join("table.md")).expect("table");
     let presets = ["axon20", "axon30", "axon40", "mix4", "fold4", "tv65"];
-    // Shard 0 of 2 takes plan entries 0, 2 and 4; its table says what is missing.
+    // The plan runs nothing and writes nothing.
+    let out = eval(&["--frames", "12", "--plan"]);
+    assert!(out.status.success(), "{}", text(&out));
+    assert!(
+        text(&out).contains("6 rows, 6 scans (6 distinct), 1 methods: 6 records, 0 already there, 6 to run; fields: 0 needed"),
+        "{}",
+        text(&out)
+    );
+    assert!(
+        text(&out).contains("| no-camera | fold4 no camera | 1 | 0 | 1 | 0 | 0 |"),
+        "{}",
+        text(&out)
+    );
+    assert!(!out_dir.exists());
+    // Shard 0 of 2 takes plan entries 0, 2 and 4 (each its own scan); its table says what
+    // is missing.
     let out = eval(&["--frames", "12", "--shard", "0/2"]);
     assert!(out.status.success(), "{}", text(&out));
     let first = records();
@@ -556,6 +571,18 @@ fn eval_shards_fill_one_table_and_a_resumed_run_runs_only_what_is_missing() {
         table()
     );
     assert!(!table().contains("axon30 no camera"), "{}", table());
+    // What is left for a resumed run, as its plan says.
+    let out = eval(&["--frames", "12", "--plan", "--resume"]);
+    assert!(
+        text(&out).contains("6 records, 3 already there, 3 to run"),
+        "{}",
+        text(&out)
+    );
+    assert!(
+        text(&out).contains("| no-camera | axon30 no camera | 1 | 0 | 1 | 0 | 0 |"),
+        "{}",
+        text(&out)
+    );
     // Shard 1 of 2 runs the other three and its table holds all six.
     let out = eval(&["--frames", "12", "--shard", "1/2"]);
     assert!(out.status.success(), "{}", text(&out));
