@@ -9,8 +9,8 @@ use anyhow::{Context, bail};
 use clap::{Args, ValueEnum};
 use nirf_detect::chart::group_chart;
 use nirf_detect::evaluation::{
-    Condition, FineCellRecord, Group, Method, ScanOutcome, conditions, contrast_margins,
-    margins_markdown, summarise, table_markdown,
+    Condition, FIELD_STUDY_SEED_STRIDE, FineCellRecord, Group, Method, ScanOutcome, conditions,
+    contrast_margins, margins_markdown, summarise, table_markdown,
 };
 use nirf_detect::score::score_scan;
 use nirf_detect::{DetectConfig, Stages, TrainedField, detect};
@@ -782,12 +782,17 @@ pub fn run(args: EvalArgs) -> anyhow::Result<()> {
     std::fs::write(
         &table_path,
         format!(
-            "# nirf eval{}\n\n{scans} scans per row, {frames} frames, {iters} training steps, NIRF stages {}, {} poses, detector settings {}, seeds from {}; {} of {planned} records ({ran} run by this process in {:.0} s){}.\n\n{table}",
+            "# nirf eval{}\n\n{scans} scans per row, {frames} frames, {iters} training steps, NIRF stages {}, {} poses, detector settings {}, seeds from {}{}; {} of {planned} records ({ran} run by this process in {:.0} s){}.\n\n{table}",
             if args.quick { " --quick" } else { "" },
             args.stages,
             if args.exact_poses { "exact" } else { "tracked" },
             run_settings.detect.as_deref().unwrap_or("default"),
             args.seed,
+            if rows.iter().any(|r| r.seed_offset > 0) {
+                format!(" (field-study camera id: from seed + id x {FIELD_STUDY_SEED_STRIDE})")
+            } else {
+                String::new()
+            },
             outcomes.len(),
             start.elapsed().as_secs_f64(),
             if missing > 0 {

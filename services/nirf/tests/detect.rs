@@ -767,3 +767,46 @@ fn the_ablation_trains_its_scan_once_and_a_resumed_run_reads_the_field_back() {
         text(&out)
     );
 }
+
+#[test]
+fn field_study_cameras_alike_in_lens_and_view_are_scored_on_scans_of_their_own() {
+    let dir = tempfile::tempdir().expect("tmp");
+    let out_dir = dir.path().join("eval");
+    let o = out_dir.to_str().expect("utf-8");
+    let out = nirf(&[
+        "eval",
+        "--quick",
+        "--group",
+        "field-study",
+        "--row",
+        "tv65 camera 9",
+        "--row",
+        "tv65 camera 10",
+        "--method",
+        "combined-filter",
+        "--scans",
+        "1",
+        "--frames",
+        "12",
+        "--out",
+        o,
+    ]);
+    assert!(out.status.success(), "{}", text(&out));
+    let mut records: Vec<String> = std::fs::read_dir(out_dir.join("scans"))
+        .expect("scans")
+        .map(|e| e.expect("entry").file_name().to_string_lossy().into_owned())
+        .collect();
+    records.sort();
+    assert_eq!(
+        records,
+        [
+            "field-study-tv65-camera-10-10001000-combined-filter.json",
+            "field-study-tv65-camera-9-9001000-combined-filter.json",
+        ]
+    );
+    let table = std::fs::read_to_string(out_dir.join("table.md")).expect("table");
+    assert!(
+        table.contains("seeds from 1000 (field-study camera id: from seed + id x 1000000)"),
+        "{table}"
+    );
+}
