@@ -1,9 +1,10 @@
 # The full suite in 40 shards (`nirf eval --shard K/40`, K the pod's completion index):
 # the plan's 940 distinct scans are dealt out in turn, and every row that shares a scan goes
-# with it, so each field is trained by one pod. On two cores a scan takes about 2.5
-# minutes, so a shard's 23 or 24 scans take about an hour. A failed pod is retried with --resume:
-# the records it wrote stay and it runs only the missing ones (a field it stored is read
-# back). Change completions, parallelism and the N of --shard together.
+# with it, so each field is trained by one pod. On two cores an AXON40 scan takes about a
+# minute with its training (the TV's may take longer), so a shard's 23 or 24 scans take
+# under an hour. A failed pod is retried with --resume: the records it wrote stay and it
+# runs only the missing ones (a field it stored is read back). Change completions,
+# parallelism and the N of --shard together.
 apiVersion: batch/v1
 kind: Job
 metadata:
