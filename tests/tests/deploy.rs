@@ -244,20 +244,44 @@ fn worker_settings(c: &Container, file: Option<&Path>) -> WorkerConfig {
     config
 }
 
-#[test]
-fn every_manifest_is_in_the_kustomization_and_every_listed_file_exists() {
-    let kustomization = &documents(&base().join("kustomization.yaml"))[0];
-    let listed: BTreeSet<String> = kustomization["resources"]
+/// The files a kustomization in `dir` lists, and the `*.yaml` files beside it.
+fn listed_and_on_disk(dir: &Path) -> (BTreeSet<String>, BTreeSet<String>) {
+    let kustomization = &documents(&dir.join("kustomization.yaml"))[0];
+    let listed = kustomization["resources"]
         .as_array()
         .expect("resources")
         .iter()
         .map(|r| str_of(r, "resource").to_owned())
         .collect();
-    let on_disk: BTreeSet<String> = std::fs::read_dir(base())
-        .expect("deploy/base")
+    let on_disk = std::fs::read_dir(dir)
+        .unwrap_or_else(|e| panic!("{}: {e}", dir.display()))
         .map(|e| e.expect("entry").file_name().to_string_lossy().into_owned())
         .filter(|n| n.ends_with(".yaml") && n != "kustomization.yaml")
         .collect();
+    (listed, on_disk)
+}
+
+/// kubernetes-validate, strict, against Kubernetes 1.30, on `files` of `dir`: whether it
+/// passed them, and what it printed.
+fn validate_strictly(dir: &Path, files: &BTreeSet<String>) -> (bool, String) {
+    let python = nirf_tests::python();
+    let out = std::process::Command::new(&python)
+        .args(["-m", "kubernetes_validate", "--strict", "-k", "1.30.0"])
+        .args(files)
+        .current_dir(dir)
+        .output()
+        .unwrap_or_else(|e| panic!("{python}: {e}"));
+    let text = format!(
+        "{}{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    (out.status.success(), text)
+}
+
+#[test]
+fn every_manifest_is_in_the_kustomization_and_every_listed_file_exists() {
+    let (listed, on_disk) = listed_and_on_disk(&base());
     assert_eq!(
         listed, on_disk,
         "kustomization.yaml resources against deploy/base/*.yaml"
@@ -290,20 +314,9 @@ fn the_core_objects_pass_the_kubernetes_schemas_strictly() {
         }
     }
     assert!(files.len() >= 5, "{files:?}");
-    let python = nirf_tests::python();
-    let out = std::process::Command::new(&python)
-        .args(["-m", "kubernetes_validate", "--strict", "-k", "1.30.0"])
-        .args(&files)
-        .current_dir(base())
-        .output()
-        .unwrap_or_else(|e| panic!("{python}: {e}"));
-    let text = format!(
-        "{}{}",
-        String::from_utf8_lossy(&out.stdout),
-        String::from_utf8_lossy(&out.stderr)
-    );
+    let (passed, text) = validate_strictly(&base(), &files);
     assert!(
-        out.status.success(),
+        passed,
         "kubernetes-validate (scripts/test installs it) refused the manifests:\n{text}"
     );
     // One line per object, each passed.
@@ -639,18 +652,7 @@ fn the_compose_stack_configures_each_service_as_its_loader_reads_it() {
 #[test]
 fn the_evaluation_job_s_objects_are_all_listed_and_pass_the_kubernetes_schemas_strictly() {
     let dir = repo().join("deploy/eval");
-    let kustomization = &documents(&dir.join("kustomization.yaml"))[0];
-    let listed: BTreeSet<String> = kustomization["resources"]
-        .as_array()
-        .expect("resources")
-        .iter()
-        .map(|r| str_of(r, "resource").to_owned())
-        .collect();
-    let on_disk: BTreeSet<String> = std::fs::read_dir(&dir)
-        .expect("deploy/eval")
-        .map(|e| e.expect("entry").file_name().to_string_lossy().into_owned())
-        .filter(|n| n.ends_with(".yaml") && n != "kustomization.yaml")
-        .collect();
+    let (listed, on_disk) = listed_and_on_disk(&dir);
     assert_eq!(listed, on_disk, "deploy/eval: resources against *.yaml");
     let kinds: BTreeSet<String> = listed
         .iter()
@@ -661,20 +663,9 @@ fn the_evaluation_job_s_objects_are_all_listed_and_pass_the_kubernetes_schemas_s
         kinds,
         BTreeSet::from(["Job".to_owned(), "PersistentVolumeClaim".to_owned()])
     );
-    let python = nirf_tests::python();
-    let out = std::process::Command::new(&python)
-        .args(["-m", "kubernetes_validate", "--strict", "-k", "1.30.0"])
-        .args(&listed)
-        .current_dir(&dir)
-        .output()
-        .unwrap_or_else(|e| panic!("{python}: {e}"));
-    let text = format!(
-        "{}{}",
-        String::from_utf8_lossy(&out.stdout),
-        String::from_utf8_lossy(&out.stderr)
-    );
+    let (passed, text) = validate_strictly(&dir, &listed);
     assert!(
-        out.status.success(),
+        passed,
         "kubernetes-validate (scripts/test installs it) refused deploy/eval:\n{text}"
     );
     assert_eq!(text.matches(" passed for resource ").count(), 2, "{text}");

@@ -398,7 +398,8 @@ struct PlannedScan<'a> {
     field_key: String,
     /// Which of the plan's distinct scans it is, counted in order of first appearance:
     /// rows that simulate the same scene (the default one is AXON40's panel row, the
-    /// ablation's three rows, the paper wall and 150 lux) share it, and with it one field.
+    /// ablation's three rows, the paper wall, 150 lux and content off) share it, and with
+    /// it one field.
     scan: usize,
 }
 
