@@ -9,6 +9,16 @@ use nirf_tof::{Encoding, FrameData, PhaseFrame, Pose, SensorSpec};
 mod run_nirf;
 use run_nirf::{nirf, text};
 
+/// The names of the scan records under an eval's `out_dir/scans/`, sorted.
+fn record_names(out_dir: &Path) -> Vec<String> {
+    let mut names: Vec<String> = std::fs::read_dir(out_dir.join("scans"))
+        .expect("scans")
+        .map(|e| e.expect("entry").file_name().to_string_lossy().into_owned())
+        .collect();
+    names.sort();
+    names
+}
+
 fn simulate(dir: &Path, name: &str, seed: &str, cameras: &str, frames: &str) -> String {
     simulate_with(
         dir,
@@ -531,14 +541,7 @@ fn eval_shards_fill_one_table_and_a_resumed_run_runs_only_what_is_missing() {
         ];
         nirf(&[&base[..], extra].concat())
     };
-    let records = || {
-        let mut names: Vec<String> = std::fs::read_dir(out_dir.join("scans"))
-            .expect("scans")
-            .map(|e| e.expect("entry").file_name().to_string_lossy().into_owned())
-            .collect();
-        names.sort();
-        names
-    };
+    let records = || record_names(&out_dir);
     let table = || std::fs::read_to_string(out_dir.join("table.md")).expect("table");
     let presets = ["axon20", "axon30", "axon40", "mix4", "fold4", "tv65"];
     // The plan runs nothing and writes nothing.
@@ -792,13 +795,8 @@ fn field_study_cameras_alike_in_lens_and_view_are_scored_on_scans_of_their_own()
         o,
     ]);
     assert!(out.status.success(), "{}", text(&out));
-    let mut records: Vec<String> = std::fs::read_dir(out_dir.join("scans"))
-        .expect("scans")
-        .map(|e| e.expect("entry").file_name().to_string_lossy().into_owned())
-        .collect();
-    records.sort();
     assert_eq!(
-        records,
+        record_names(&out_dir),
         [
             "field-study-tv65-camera-10-10001000-combined-filter.json",
             "field-study-tv65-camera-9-9001000-combined-filter.json",
