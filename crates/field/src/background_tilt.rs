@@ -25,12 +25,19 @@
 //!
 //! A scan whose frames show no such plane (too few background pixels, or no plane among
 //! them) keeps its outlines' tilt and range.
+//!
+//! Tracked poses are levelled the same way ([`level_poses_to_background`]): once the outline
+//! has centred each frame on the screen, a tracker's drift is left in the direction each
+//! frame sees the screen from, since a position error and the rotation that cancels its
+//! image shift look alike on the screen's plane; the wall tells them apart.
 
-use nalgebra::{Rotation3, Vector3};
+use nalgebra::{Point3, Rotation3, Translation3, Vector3};
 use nirf_tof::{PhaseFrame, Pose, SensorSpec};
 
 use crate::pose_init::ScreenInCamera;
-use crate::slab::{ScreenPoint, cap_weights, fit_plane, pixel_ray, plane_basis, scaled_residual};
+use crate::slab::{
+    ScreenPoint, ScreenSlab, cap_weights, fit_plane, pixel_ray, plane_basis, scaled_residual,
+};
 
 /// Background pixels lie at least this far beyond the screen's plane along their ray, metres:
 /// the panel, its bezel and a stand at the screen's depth are left out (a TV hangs some 8 cm
@@ -69,6 +76,15 @@ const MAX_RANGE_CHANGE: f64 = 0.2;
 
 /// Frames that need to show the background plane before a scan's tilt is taken from it.
 const MIN_FRAMES: usize = 3;
+
+/// A tracked frame is turned onto its wall's tilt by at most this angle, radians
+/// ([`level_poses_to_background`]): a tracker is off by tenths of a degree (a phone sweep's
+/// median turn is 6 to 8 mrad), so a wall asking for more is a poor fit (the few returns of
+/// a steel wall), and the frame keeps its pose. Where more than one frame in ten asks for
+/// more, none is turned: on simulated AXON40 scans (seed 1000) all 120 frames of paper,
+/// wood and cement walls asked for at most 13 to 19 mrad, and steel and glass walls asked
+/// for more in 59 and 44 of them.
+const MAX_TRACKED_TURN_RAD: f64 = 0.03;
 
 /// The plane fitted to a frame's background, in the camera's frame.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -291,6 +307,92 @@ pub fn level_to_background(
         turned: turns.len(),
         median_turn_rad: if turns.is_empty() { 0.0 } else { median(turns) },
     }
+}
+
+/// Tracked `poses` turned so that each frame sees the screen from the direction its wall's
+/// plane gives ([`level_to_background`]): the screen is the slab's rectangle (`rect`, local
+/// `[x0, y0, x1, y1]` on its plane), each frame's screen in its camera is what its pose
+/// makes of it, and each frame's sensor is moved about the screen's centre, which stays
+/// where that frame's camera sees it. A tracker's rotations drift by tenths of a degree and
+/// its positions by millimetres, and once the outline has centred each frame on the screen
+/// both are left as an error in the direction the frame sees the screen from; the wall,
+/// fitted to thousands of pixels, fixes it frame by frame (measured on a simulated 60-frame
+/// Fold4 sweep, `tests/slab.rs`: the frames' tilt spread from 7.0 to 2.2 mrad). Frames
+/// without a background plane, or whose wall asks for a turn over [`MAX_TRACKED_TURN_RAD`],
+/// keep their pose, and all of them do where fewer than [`MIN_FRAMES`] are levelled or most
+/// frames' walls ask too much (a steel or glass wall).
+pub fn level_poses_to_background(
+    spec: &SensorSpec,
+    frames: &[PhaseFrame],
+    poses: &[Pose],
+    slab: &ScreenSlab,
+    rect: [f64; 4],
+) -> (Vec<Pose>, Levelling) {
+    let local = slab.local_to_world.isometry();
+    let centre_local = Vector3::new(0.5 * (rect[0] + rect[2]), 0.5 * (rect[1] + rect[3]), 0.0);
+    let size = [rect[2] - rect[0], rect[3] - rect[1]];
+    let mut screens: Vec<Option<ScreenInCamera>> = poses
+        .iter()
+        .map(|pose| {
+            let camera_from_local = pose.isometry().inverse() * local;
+            let centre = camera_from_local
+                .transform_point(&Point3::from(centre_local))
+                .coords;
+            let axes = camera_from_local
+                .rotation
+                .to_rotation_matrix()
+                .matrix()
+                .to_owned();
+            // The slab's normal points away from the sensors in front of it.
+            (axes.column(2).dot(&centre) > 0.0 && centre.z > 0.0).then_some(ScreenInCamera {
+                centre,
+                axes,
+                size,
+            })
+        })
+        .collect();
+    let planes: Vec<Option<BackgroundPlane>> = screens
+        .iter()
+        .zip(frames)
+        .map(|(s, f)| background_plane(spec, f, s.as_ref()?))
+        .collect();
+    let walls: Vec<Option<Vector3<f64>>> = planes.iter().map(|p| p.map(|p| p.normal)).collect();
+    let outlined = vec![true; screens.len()];
+    let before = screens.clone();
+    let levelling = level_to_background(&mut screens, &walls, &outlined);
+    // A turn beyond what tracking can be off by is the wall's fit, not the pose, at fault.
+    let mut turns = Vec::new();
+    for (s, b) in screens.iter_mut().zip(&before) {
+        if let (Some(after), Some(b)) = (s.as_ref(), b) {
+            let turn = Rotation3::from_matrix_unchecked(after.axes * b.axes.transpose()).angle();
+            if turn > MAX_TRACKED_TURN_RAD {
+                *s = Some(*b);
+            } else {
+                turns.push(turn);
+            }
+        }
+    }
+    if turns.len() < MIN_FRAMES || 10 * turns.len() < 9 * levelling.turned {
+        return (poses.to_vec(), Levelling::default());
+    }
+    turns.sort_by(f64::total_cmp);
+    let levelling = Levelling {
+        turned: turns.len(),
+        median_turn_rad: turns[turns.len() / 2],
+    };
+    let levelled = screens
+        .iter()
+        .zip(poses)
+        .map(|(s, pose)| match s {
+            // The sensor in the screen's frame (centred on the rectangle), taken into the
+            // world: the screen's centre stays where the frame's camera sees it.
+            Some(s) => Pose::from_isometry(
+                &(local * Translation3::from(centre_local) * s.sensor_pose().isometry()),
+            ),
+            None => *pose,
+        })
+        .collect();
+    (levelled, levelling)
 }
 
 /// Sets each frame's distance to its screen (`screens[k]`, along the ray to its centre,

@@ -48,6 +48,9 @@ pub struct FitSettings {
     /// device's tracking, to be smoothed and turned onto the screen's outline
     /// ([`PoseSource::Tracked`]).
     pub pose_source: PoseSource,
+    /// Whether tracked poses are levelled to the wall behind the screen after the outline's
+    /// alignment ([`SlabConfig::level_to_wall`]).
+    pub level_to_wall: bool,
     /// Whether poses are refined with the field.
     pub refine_poses: bool,
     /// Learning rate of the pose corrections (milliradians and millimetres per step).
@@ -85,6 +88,7 @@ impl FitSettings {
             seed: 0,
             prompt: None,
             pose_source: PoseSource::Tracked,
+            level_to_wall: SlabConfig::default().level_to_wall,
             refine_poses: true,
             pose_lr: PoseRefineConfig::default().learning_rate,
             pose_start: None,
@@ -126,13 +130,14 @@ impl PoseSource {
     }
 
     /// `config` as poses from this source are prepared with: as given, neither smoothed
-    /// nor turned onto the outline; tracked, as `config` says.
+    /// nor turned onto the outline or the wall; tracked, as `config` says.
     pub fn slab_config(self, config: SlabConfig) -> SlabConfig {
         match self {
             Self::Tracked => config,
             Self::AsGiven => SlabConfig {
                 align_rounds: 0,
                 smooth_share: 0.0,
+                level_to_wall: false,
                 ..config
             },
         }
@@ -144,6 +149,7 @@ impl FitSettings {
     pub fn slab_config(&self) -> SlabConfig {
         self.pose_source.slab_config(SlabConfig {
             prompt: self.prompt.clone(),
+            level_to_wall: self.level_to_wall,
             ..SlabConfig::default()
         })
     }
@@ -388,9 +394,11 @@ mod tests {
         assert_eq!(PoseSource::Tracked.slab_config(defaults.clone()), defaults);
         let given = PoseSource::AsGiven.slab_config(SlabConfig {
             margin_m: 0.02,
+            level_to_wall: true,
             ..defaults.clone()
         });
         assert_eq!(given.align_rounds, 0);
+        assert!(!given.level_to_wall);
         assert!(given.smooth_share.abs() < 1e-12, "{}", given.smooth_share);
         // The rest of the configuration is kept.
         assert_eq!(given.margin_m, 0.02);

@@ -15,7 +15,8 @@
 //! - [`outline_align`]: poses turned so that the screen's projection meets its outline;
 //! - [`outline_depth`]: the screen plane's distance from its outline seen from many sides;
 //! - [`pose_init`]: poses from the screen's plane and outline, for bundles without any;
-//! - [`background_tilt`]: those poses' tilt and range from the wall behind the screen;
+//! - [`background_tilt`]: the tilt of those poses and of tracked ones, and the range of the
+//!   former, from the wall behind the screen;
 //! - [`pose_refine`]: per-frame se(3) pose corrections trained with the field;
 //! - [`pose_register`]: frames registered against a frozen field by Gauss-Newton;
 //! - [`render`]: rays through the field composited into phase outputs;

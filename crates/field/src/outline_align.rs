@@ -22,6 +22,7 @@ use nirf_tof::frame::{components4, neighbours4};
 use nirf_tof::{PhaseFrame, Pose, SensorSpec};
 use serde::{Deserialize, Serialize};
 
+use crate::background_tilt::level_poses_to_background;
 use crate::pose_init::{Quad, convex_hull, outline_points};
 use crate::screen_prompt::{MaskSeed, ScreenHint};
 use crate::slab::{ScreenSlab, SlabConfig, screen_mask};
@@ -43,6 +44,13 @@ pub struct AlignReport {
     pub by_sides: usize,
     /// Median image shift corrected (before the correction), pixels.
     pub median_shift_px: f64,
+    /// Frames turned onto their wall's tilt between the two alignments
+    /// ([`aligned_poses`] with [`SlabConfig::level_to_wall`]).
+    #[serde(default)]
+    pub levelled: usize,
+    /// The median angle those frames were turned by, milliradians.
+    #[serde(default)]
+    pub median_levelling_mrad: f64,
 }
 
 /// The frame's screen region as the data show it: the dark region around the seed (or the
@@ -726,9 +734,50 @@ pub fn align_found_poses(
 }
 
 /// Finds the slab and aligns the poses to the screen's outline, `rounds` times: each round
-/// fits the slab with the current poses and aligns the original poses to it. Returns the
-/// aligned poses, the slab fitted with them, and the last round's report.
+/// fits the slab with the current poses and aligns the original poses to it. With
+/// `config.level_to_wall`, the aligned poses are then turned onto the tilt the wall behind
+/// the screen gives each frame ([`level_poses_to_background`]) and aligned again the same
+/// way, from the levelled poses: the outline centres each frame on the screen, which a
+/// position error and the rotation that cancels it leave alike, and only the wall tells
+/// the two apart. Returns the aligned poses, the slab fitted with them, and the last
+/// round's report.
+///
+/// Measured on simulated 120-frame Fold4 sweeps with a tracker's noise (600-step fields,
+/// held-out error over one measurement's): the scan of seed 11 went from 1.28 / 1.15 / 1.36
+/// to 1.01 / 1.03 / 0.99 (training seeds 0, 1, 2), seed 13 from 4.86 / 4.89 to 4.29 / 4.55,
+/// and seed 12 from 3.33 / 2.34 to 3.16 / 2.83; the spread of the frames' tilt against the
+/// truth fell from 4.4–4.7 to 1.9–2.6 mrad after refinement. The other phone panels moved
+/// by at most 0.03 either way.
 pub fn aligned_poses(
+    spec: &SensorSpec,
+    frames: &[PhaseFrame],
+    poses: &[Pose],
+    config: &SlabConfig,
+    rounds: usize,
+) -> crate::Result<(Vec<Pose>, ScreenSlab, AlignReport)> {
+    let (aligned, slab, report) = outline_rounds(spec, frames, poses, config, rounds)?;
+    if !config.level_to_wall || rounds == 0 {
+        return Ok((aligned, slab, report));
+    }
+    let (levelled, levelling) =
+        level_poses_to_background(spec, frames, &aligned, &slab, screen_rect(&slab, config));
+    if levelling.turned == 0 {
+        return Ok((aligned, slab, report));
+    }
+    let (aligned, slab, report) = outline_rounds(spec, frames, &levelled, config, rounds)?;
+    Ok((
+        aligned,
+        slab,
+        AlignReport {
+            levelled: levelling.turned,
+            median_levelling_mrad: levelling.median_turn_rad * 1e3,
+            ..report
+        },
+    ))
+}
+
+/// [`aligned_poses`]' rounds of the outline's alignment alone.
+fn outline_rounds(
     spec: &SensorSpec,
     frames: &[PhaseFrame],
     poses: &[Pose],

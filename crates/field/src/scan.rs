@@ -118,8 +118,11 @@ impl ScanData {
                 .map_err(|e| FieldError::Data(format!("{}: {e}", bundle.location())))?;
             (poses, Some(report))
         };
-        // Tracked poses are aligned to the outline with the slab fitted again each round;
-        // poses found from the data are aligned once, to the slab their own screens give.
+        // Tracked poses are aligned to the outline with the slab fitted again each round
+        // (with `level_to_wall`, then levelled to the wall and aligned again); poses found
+        // from the data took their
+        // tilt from the wall as they were found, and are aligned once, to the slab their own
+        // screens give.
         let align = slab_config.align_rounds > 0;
         let (poses, slab) = match pose_init.as_mut() {
             None if align => {

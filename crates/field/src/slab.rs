@@ -69,6 +69,14 @@ pub struct SlabConfig {
     /// before anything uses them; 0 keeps them as tracked. Poses found from the data are
     /// smoothed as they are found ([`crate::pose_init`]).
     pub smooth_share: f64,
+    /// Whether tracked poses, once aligned to the outline, are turned onto the tilt that
+    /// the wall behind the screen gives each frame and aligned again
+    /// ([`crate::outline_align::aligned_poses`],
+    /// [`crate::background_tilt::level_poses_to_background`]). A scan whose frames show no
+    /// wall fit to trust is left as aligned either way. Off by default: it lowered Fold4's
+    /// held-out ratio on three simulated scans, but left the other phone panels as they were
+    /// and spread some scans' tilt more (`nirf train --level-to-wall`).
+    pub level_to_wall: bool,
     /// The operator's prompt for where the screen is ([`ScreenPrompt`]); without one the
     /// screen is the dark region at each image's centre.
     #[serde(skip_serializing_if = "Option::is_none")]
@@ -86,6 +94,7 @@ impl Default for SlabConfig {
             back_m: 0.04,
             align_rounds: 2,
             smooth_share: 0.08,
+            level_to_wall: false,
             prompt: None,
         }
     }

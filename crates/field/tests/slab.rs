@@ -504,3 +504,89 @@ fn a_malformed_prompt_is_refused_with_what_is_wrong() {
         );
     }
 }
+
+/// The spread (median distance from the median, milliradians) of the frames' rotation
+/// errors against the truth about the screen's two in-plane axes: what the direction each
+/// frame sees a view-dependent panel from is off by, once the sweep's common error is set
+/// aside. The truth's screen lies in world z = 0, so its axes are the world's.
+fn tilt_spread_mrad(poses: &[Pose], truth: &Truth) -> f64 {
+    let errors: Vec<Vector3<f64>> = poses
+        .iter()
+        .zip(&truth.true_poses)
+        .map(|(p, t)| (p.isometry().rotation * t.pose.isometry().rotation.inverse()).scaled_axis())
+        .collect();
+    let median = |mut v: Vec<f64>| {
+        v.sort_by(f64::total_cmp);
+        v[v.len() / 2]
+    };
+    let centre = [
+        median(errors.iter().map(|e| e.x).collect()),
+        median(errors.iter().map(|e| e.y).collect()),
+    ];
+    1e3 * median(
+        errors
+            .iter()
+            .map(|e| (e.x - centre[0]).hypot(e.y - centre[1]))
+            .collect(),
+    )
+}
+
+#[test]
+fn tracked_poses_take_their_tilt_from_the_wall_and_keep_the_screen_in_view() {
+    use nirf_field::outline_align::aligned_poses;
+    use nirf_tof::pose_agreement::screen_agreement_px;
+    let (frames, tracked, truth, spec) = scan(PanelPreset::Fold4, WallMaterial::Paper, 11);
+    let (aligned, _, plain) =
+        aligned_poses(&spec, &frames, &tracked, &SlabConfig::default(), 2).expect("aligned");
+    assert_eq!(plain.levelled, 0, "levelling is off by default");
+    let to_wall = SlabConfig {
+        level_to_wall: true,
+        ..SlabConfig::default()
+    };
+    let (levelled, _, report) =
+        aligned_poses(&spec, &frames, &tracked, &to_wall, 2).expect("levelled");
+    assert_eq!(report.levelled, frames.len(), "{report:?}");
+    assert!(
+        (0.5..20.0).contains(&report.median_levelling_mrad),
+        "{report:?}"
+    );
+    let (before, after) = (
+        tilt_spread_mrad(&aligned, &truth),
+        tilt_spread_mrad(&levelled, &truth),
+    );
+    eprintln!("tilt spread: {before:.2} mrad aligned, {after:.2} mrad levelled");
+    assert!(
+        after < 0.7 * before,
+        "the wall left a tilt spread of {after:.2} mrad, against {before:.2} mrad from the outline alone"
+    );
+    // The screen stays where each frame sees it.
+    let exact: Vec<Pose> = truth.true_poses.iter().map(|t| t.pose).collect();
+    let corners: Vec<[f64; 3]> = truth.screen.corners_m.to_vec();
+    let agreement = |poses: &[Pose]| {
+        screen_agreement_px(&spec.intrinsics, poses, &exact, &corners).expect("agreement")
+    };
+    let (seen_before, seen_after) = (agreement(&aligned), agreement(&levelled));
+    eprintln!("screen agreement: {seen_before:.3} px aligned, {seen_after:.3} px levelled");
+    assert!(
+        seen_after < seen_before + 0.15,
+        "levelling moved the screen in view: {seen_after:.3} px against {seen_before:.3} px"
+    );
+}
+
+#[test]
+fn a_steel_wall_levels_no_tracked_pose() {
+    use nirf_field::outline_align::aligned_poses;
+    // Steel sends the sensor's light away: its plane, fitted to the few returns, asks most
+    // frames for turns no tracker is off by.
+    let (frames, tracked, _, spec) = scan(PanelPreset::Axon30, WallMaterial::Steel, 4);
+    let (aligned, _, _) =
+        aligned_poses(&spec, &frames, &tracked, &SlabConfig::default(), 2).expect("aligned");
+    let to_wall = SlabConfig {
+        level_to_wall: true,
+        ..SlabConfig::default()
+    };
+    let (levelled, _, report) =
+        aligned_poses(&spec, &frames, &tracked, &to_wall, 2).expect("levelled");
+    assert_eq!(report.levelled, 0, "{report:?}");
+    assert_eq!(levelled, aligned);
+}

@@ -43,6 +43,10 @@ pub struct BenchTrainArgs {
     /// Use the bundle's poses as given, as `nirf train --poses-as-given` does.
     #[arg(long)]
     poses_as_given: bool,
+    /// Level tracked poses to the wall behind the screen, as `nirf train --level-to-wall`
+    /// does.
+    #[arg(long, conflicts_with = "poses_as_given")]
+    level_to_wall: bool,
     /// The step at which pose refinement starts (default: as `nirf train --iters N` starts
     /// it, a third of `--iters`, at most 150; a benchmark stopped at step K therefore
     /// trains as `nirf train --iters K` does only where both give the same start).
@@ -87,6 +91,7 @@ pub fn run(args: BenchTrainArgs) -> anyhow::Result<()> {
         batch_rays: args.batch_rays,
         lr: args.lr,
         pose_source: PoseSource::as_given_if(args.poses_as_given),
+        level_to_wall: args.level_to_wall,
         refine_poses: !args.no_pose_refinement,
         pose_start: args.pose_start,
         seed: args.seed,

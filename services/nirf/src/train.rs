@@ -69,6 +69,12 @@ pub struct TrainArgs {
     /// outline; a bundle without poses is then refused.
     #[arg(long)]
     poses_as_given: bool,
+    /// After turning tracked poses onto the screen's outline, turn each onto the tilt the
+    /// wall behind the screen gives its frame, and align again (off by default: it helped
+    /// Fold4 scans and left the other phone panels as they were). Meaningless with poses as
+    /// given or without poses, so refused with `--poses-as-given`.
+    #[arg(long, conflicts_with = "poses_as_given")]
+    level_to_wall: bool,
     /// Learning rate of the pose corrections, milliradians and millimetres per step.
     #[arg(long, default_value_t = PoseRefineConfig::default().learning_rate)]
     pose_lr: f64,
@@ -267,6 +273,7 @@ pub fn run_train(args: TrainArgs) -> anyhow::Result<()> {
                 seed: args.seed,
                 prompt: args.prompt.prompt(bundle.len())?,
                 pose_source: nirf_field::fit::PoseSource::as_given_if(args.poses_as_given),
+                level_to_wall: args.level_to_wall,
                 refine_poses: !args.no_pose_refinement,
                 pose_lr: args.pose_lr,
                 pose_start: args.pose_start,
