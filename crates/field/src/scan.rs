@@ -120,9 +120,8 @@ impl ScanData {
         };
         // Tracked poses are aligned to the outline with the slab fitted again each round
         // (with `level_to_wall`, then levelled to the wall and aligned again); poses found
-        // from the data took their
-        // tilt from the wall as they were found, and are aligned once, to the slab their own
-        // screens give.
+        // from the data took their tilt from the wall as they were found, and are aligned
+        // once, to the slab their own screens give.
         let align = slab_config.align_rounds > 0;
         let (poses, slab) = match pose_init.as_mut() {
             None if align => {
