@@ -87,6 +87,10 @@ pub struct EvalArgs {
     /// (`nirf train --poses-as-given`): an upper bound for what pose refinement can bring.
     #[arg(long)]
     exact_poses: bool,
+    /// Level the tracked poses to the wall behind the screen before training
+    /// (`nirf train --level-to-wall`).
+    #[arg(long, conflicts_with = "exact_poses")]
+    level_to_wall: bool,
     /// Compute device for the fields: flex (CPU), cuda, wgpu.
     #[arg(long, default_value = "flex")]
     device: String,
@@ -125,6 +129,10 @@ struct RunSettings {
     /// NIRF's stages on rows other than the ablation's.
     stages: String,
     exact_poses: bool,
+    /// Whether tracked poses were levelled to the wall (a record written before the
+    /// setting existed was not).
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    level_to_wall: bool,
     /// A digest of the detector's settings when they are not its defaults.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     detect: Option<String>,
@@ -143,6 +151,11 @@ impl RunSettings {
                 "exact poses",
                 self.exact_poses.to_string(),
                 other.exact_poses.to_string(),
+            ),
+            (
+                "levelling to the wall",
+                self.level_to_wall.to_string(),
+                other.level_to_wall.to_string(),
             ),
             (
                 "detector settings",
@@ -569,6 +582,7 @@ pub fn run(args: EvalArgs) -> anyhow::Result<()> {
             // Exact poses are used as they are: smoothing and the outline's turn, made for
             // tracking noise, would put errors into them.
             pose_source: PoseSource::as_given_if(args.exact_poses),
+            level_to_wall: args.level_to_wall,
             ..nirf_field::fit::FitSettings::with_iters(iters)
         },
         progress: false,
@@ -608,6 +622,7 @@ pub fn run(args: EvalArgs) -> anyhow::Result<()> {
         iters,
         stages: args.stages.clone(),
         exact_poses: args.exact_poses,
+        level_to_wall: args.level_to_wall,
         detect: detect_digest,
     };
     let scans_dir = args.out.join("scans");
@@ -786,7 +801,13 @@ pub fn run(args: EvalArgs) -> anyhow::Result<()> {
             "# nirf eval{}\n\n{scans} scans per row, {frames} frames, {iters} training steps, NIRF stages {}, {} poses, detector settings {}, seeds from {}{}; {} of {planned} records ({ran} run by this process in {:.0} s){}.\n\n{table}",
             if args.quick { " --quick" } else { "" },
             args.stages,
-            if args.exact_poses { "exact" } else { "tracked" },
+            if args.exact_poses {
+                "exact"
+            } else if args.level_to_wall {
+                "tracked (levelled to the wall)"
+            } else {
+                "tracked"
+            },
             run_settings.detect.as_deref().unwrap_or("default"),
             args.seed,
             if rows.iter().any(|r| r.seed_offset > 0) {
@@ -885,9 +906,26 @@ mod tests {
             iters: 150,
             stages: "s1,s2".into(),
             exact_poses: false,
+            level_to_wall: false,
             detect: None,
         };
         assert_eq!(run.difference(&run.clone()), None);
+        let levelled = RunSettings {
+            level_to_wall: true,
+            ..run.clone()
+        };
+        assert_eq!(
+            run.difference(&levelled).as_deref(),
+            Some("levelling to the wall false, this run's true")
+        );
+        // Written only when on, so that records without it read as they were made.
+        let json = |r: &RunSettings| serde_json::to_string(r).expect("settings JSON");
+        assert!(
+            json(&levelled).contains("\"level_to_wall\":true"),
+            "{}",
+            json(&levelled)
+        );
+        assert!(!json(&run).contains("level_to_wall"), "{}", json(&run));
         let tuned = RunSettings {
             detect: Some("0123abcd".into()),
             ..run.clone()
