@@ -79,7 +79,7 @@ const MIN_FRAMES: usize = 3;
 
 /// A tracked frame is turned onto its wall's tilt by at most this angle, radians
 /// ([`level_poses_to_background`]): a tracker is off by tenths of a degree (a phone sweep's
-/// median turn is 6 to 8 mrad), so a wall asking for more is a poor fit (the few returns of
+/// median turn is 5 to 8 mrad), so a wall asking for more is a poor fit (the few returns of
 /// a steel wall), and the frame keeps its pose. Where more than one frame in ten asks for
 /// more, none is turned: on simulated AXON40 scans (seed 1000) all 120 frames of paper,
 /// wood and cement walls asked for at most 13 to 19 mrad, and steel and glass walls asked
