@@ -9,14 +9,19 @@ use nirf_tof::{Encoding, FrameData, PhaseFrame, Pose, SensorSpec};
 mod run_nirf;
 use run_nirf::{nirf, text};
 
-/// The names of the scan records under an eval's `out_dir/scans/`, sorted.
-fn record_names(out_dir: &Path) -> Vec<String> {
-    let mut names: Vec<String> = std::fs::read_dir(out_dir.join("scans"))
-        .expect("scans")
+/// The names of the entries of `dir`, sorted.
+fn sorted_names(dir: &Path) -> Vec<String> {
+    let mut names: Vec<String> = std::fs::read_dir(dir)
+        .unwrap_or_else(|e| panic!("{}: {e}", dir.display()))
         .map(|e| e.expect("entry").file_name().to_string_lossy().into_owned())
         .collect();
     names.sort();
     names
+}
+
+/// The names of the scan records under an eval's `out_dir/scans/`, sorted.
+fn record_names(out_dir: &Path) -> Vec<String> {
+    sorted_names(&out_dir.join("scans"))
 }
 
 fn simulate(dir: &Path, name: &str, seed: &str, cameras: &str, frames: &str) -> String {
@@ -683,14 +688,7 @@ fn the_ablation_trains_its_scan_once_and_a_resumed_run_reads_the_field_back() {
         ];
         nirf(&[&base[..], extra].concat())
     };
-    let fields = || {
-        let mut names: Vec<String> = std::fs::read_dir(out_dir.join("fields"))
-            .expect("fields")
-            .map(|e| e.expect("entry").file_name().to_string_lossy().into_owned())
-            .collect();
-        names.sort();
-        names
-    };
+    let fields = || sorted_names(&out_dir.join("fields"));
     // The full row and "without S1" score one scan with one field; "without S2" needs none.
     let out = eval(&[]);
     assert!(out.status.success(), "{}", text(&out));
