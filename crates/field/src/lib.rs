@@ -23,6 +23,8 @@
 //! - [`host_render`]: a field read to the fused host renderer (`nirf-raymarch`), for renders
 //!   that need no gradient;
 //! - [`training`]: the loss and the optimiser loop;
+//! - [`lobe_fill`]: the shared lobe's cells that training rays barely reach, filled from
+//!   their neighbours;
 //! - [`fit`]: a bundle to a trained field in one call (what the CLI and the worker share);
 //! - [`query`]: the field along any ray, for the detector;
 //! - [`scan`]: a bundle made ready for training, and the field's layout over its slab;
@@ -40,6 +42,7 @@ pub mod device;
 pub mod error;
 pub mod fit;
 pub mod host_render;
+pub mod lobe_fill;
 pub mod model;
 pub mod outline_align;
 pub mod outline_depth;

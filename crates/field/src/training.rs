@@ -14,6 +14,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::error::Result;
 use crate::host_render::{HostField, RayOffset, host_field};
+use crate::lobe_fill;
 use crate::model::{FieldConfig, NirfField};
 use crate::pose_refine::{PoseOffset, PoseOffsets, PoseRefineConfig, ray_offsets};
 use crate::render::{
@@ -128,6 +129,9 @@ pub struct LobeRefit {
     pub rays: usize,
     /// Lobe cells that at least one ray reached.
     pub cells_seen: usize,
+    /// Lobe cells too little reached to keep their own refit, filled from their
+    /// neighbours ([`crate::lobe_fill`]).
+    pub cells_filled: usize,
     /// The largest lobe value after it.
     pub max_value: f64,
 }
@@ -539,21 +543,31 @@ impl Trainer {
             .map_err(|e| crate::FieldError::Data(format!("the lobe's values: {e:?}")))?;
         let softplus = |x: f64| if x > 20.0 { x } else { x.exp().ln_1p() };
         let inverse = |v: f64| if v > 20.0 { v } else { v.exp_m1().ln() };
-        let mut max_value = 0f64;
-        let updated: Vec<f32> = raw
+        let mut values: Vec<f64> = raw
             .iter()
             .enumerate()
             .map(|(c, &x)| {
                 let v = softplus(f64::from(x));
-                let v = if reach[c] > 0.0 && den[c] > 0.0 {
+                if reach[c] > 0.0 && den[c] > 0.0 {
                     let shrink = reach[c] / (reach[c] + REFIT_PRIOR_RAYS);
                     (v + shrink * num[c] / den[c]).max(REFIT_MIN_VALUE)
                 } else {
                     v
-                };
-                max_value = max_value.max(v);
-                inverse(v) as f32
+                }
             })
+            .collect();
+        // A cell no ray saw (rays that saturate are not trained on) is otherwise left at
+        // the dark value the lobe starts from.
+        let cells_filled = lobe_fill::fill_unreached(
+            &mut values,
+            &reach,
+            lobe.cells.max(2),
+            lobe_fill::FILL_SWEEPS,
+        );
+        let max_value = values.iter().fold(0f64, |m, &v| m.max(v));
+        let updated: Vec<f32> = values
+            .iter()
+            .map(|&v| inverse(v.max(REFIT_MIN_VALUE)) as f32)
             .collect();
         let train_device = self.device.clone();
         self.field.lobe = self.field.lobe.clone().map(|_| {
@@ -563,6 +577,7 @@ impl Trainer {
         Ok(Some(LobeRefit {
             rays: n,
             cells_seen,
+            cells_filled,
             max_value,
         }))
     }

@@ -322,3 +322,37 @@ fn rotation_gradients_through_the_lobe_match_finite_differences() {
         "{analytic:?}"
     );
 }
+
+#[test]
+fn slopes_no_training_ray_saw_take_the_lobe_around_them() {
+    // The streak's centre is left out of training, as a highlight's core is where it
+    // saturates: its lobe cells are reached by no ray.
+    let all = views();
+    let core = |i: usize| {
+        let d = &all.rays.dirs[3 * i..3 * i + 3];
+        FieldConfig::slopes([d[0], d[1], d[2]])[0].abs() < 0.006
+    };
+    let pick = |keep: &dyn Fn(usize) -> bool| {
+        let idx: Vec<usize> = (0..all.rays.len()).filter(|&i| keep(i)).collect();
+        TrainingSet {
+            rays: all.rays.select(&idx),
+            p1: idx.iter().map(|&i| all.p1[i]).collect(),
+            p2: idx.iter().map(|&i| all.p2[i]).collect(),
+        }
+    };
+    let seen = pick(&|i| !core(i));
+    let unseen = pick(&core);
+    assert!(unseen.rays.len() > 100, "{} core rays", unseen.rays.len());
+    let mut t = trainer(13, 40, 200);
+    for _ in 0..200 {
+        t.step(&seen).expect("step");
+    }
+    let report = t.refit_lobe(&seen).expect("refit").expect("a lobe");
+    let core_error = rel_error(&t, &unseen, 0.0);
+    let seen_error = rel_error(&t, &seen, 0.5);
+    eprintln!("core rays {core_error}, seen streak rays {seen_error}, {report:?}");
+    assert!(report.cells_filled > 0, "{report:?}");
+    // The core reads 3.3 against 3.1 at its edge. Left at the lobe's dark start, its cells
+    // rendered it at a fifth of that (a relative error of 0.82).
+    assert!(core_error < 0.3, "core rays: {core_error}");
+}
