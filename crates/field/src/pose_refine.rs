@@ -231,7 +231,7 @@ pub fn fit_frozen(
                 // The jitter drawn as the tensor renderer draws it.
                 let jitter: Vec<f32> = (0..b * samples).map(|_| rng.uniform() as f32).collect();
                 let per_ray = ray_offsets(&batch_rows, &offsets.values(false));
-                let weight = trainer.batch_weights(&y1, &y2);
+                let weight = trainer.batch_weights(&set.weight_magnitudes(&idx));
                 let targets = Targets {
                     p1: &y1,
                     p2: &y2,
@@ -257,7 +257,7 @@ pub fn fit_frozen(
                 let shift = offsets.shift(&batch_rows, false, &device);
                 let out =
                     trainer.render_through(field, &rays, Some(&shift), Some(&mut rng), &device);
-                let loss = trainer.data_loss(out.p1, out.p2, y1, y2);
+                let loss = trainer.data_loss(out.p1, out.p2, y1, y2, &set.weight_magnitudes(&idx));
                 let mut grads = loss.backward();
                 GradientsParams::from_module(&mut grads, &offsets)
             }
@@ -356,6 +356,7 @@ pub fn refined_poses(trainer: &Trainer, data: &ScanData, seed: u64) -> Result<Re
         set.rays.extend(&f.rays);
         set.p1.extend(f.p1.iter().map(|v| v / data.amplitude_ref));
         set.p2.extend(f.p2.iter().map(|v| v / data.amplitude_ref));
+        set.extend_scale(f, None, data.amplitude_ref);
         rows.extend(std::iter::repeat_n(row as i64, f.rays.len()));
     }
     let mut fitted = fit_frozen(trainer, &set, &rows, data.heldout.len(), &config, seed)?;

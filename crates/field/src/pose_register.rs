@@ -145,7 +145,7 @@ pub(crate) fn ray_weights(
     row_of: &[Option<usize>],
 ) -> Vec<f64> {
     (0..row_of.len())
-        .map(|i| trainer.loss_weight(f64::from(set.p1[i]), f64::from(set.p2[i])))
+        .map(|i| trainer.loss_weight(f64::from(set.weight_magnitude(i))))
         .collect()
 }
 
@@ -329,6 +329,7 @@ pub fn registration_set(
             .extend(chosen.iter().map(|&j| f.p1[j] / data.amplitude_ref));
         set.p2
             .extend(chosen.iter().map(|&j| f.p2[j] / data.amplitude_ref));
+        set.extend_scale(f, Some(&chosen), data.amplitude_ref);
         rows.extend(std::iter::repeat_n(row as i64, chosen.len()));
     }
     (set, rows)
@@ -349,6 +350,7 @@ mod tests {
             rays: RayBatch::default(),
             p1: Vec::new(),
             p2: Vec::new(),
+            scale: Vec::new(),
         };
         for v in 0..h {
             for u in 0..w {

@@ -30,6 +30,83 @@ pub struct FrameRays {
     pub p1: Vec<f32>,
     /// Measured phase output 2, counts.
     pub p2: Vec<f32>,
+    /// Each ray's reference magnitude for the relative loss, counts: the mean measured
+    /// magnitude of the frame's other rays within [`WEIGHT_RADIUS_PX`] of its pixel
+    /// ([`neighbour_magnitudes`]). Empty: each ray's own measurement.
+    pub scale: Vec<f32>,
+}
+
+/// How far (Chebyshev distance, pixels) the neighbours reach whose measurements give a
+/// ray its weight in the relative loss.
+pub const WEIGHT_RADIUS_PX: usize = 2;
+
+/// For each of a frame's rays at `pixels` (row-major in an image `width` wide) measuring
+/// `p1`, `p2`: the mean magnitude measured by the frame's other rays within `radius`
+/// pixels, or its own magnitude when it has no such neighbour.
+///
+/// A relative loss that weighs a ray by `1 / |y|^2` of its own noisy measurement `y`
+/// weighs the rays that read low more than those that read high, and its fit reads low by
+/// about twice the measurement's relative variance: 2% on a panel seen obliquely, where a
+/// pixel's noise is 10% (the held-out frames of a Fold4 scan rendered 1.4 to 2% dim).
+/// The neighbours' noise is independent of the ray's own, so their mean weighs without
+/// that bias, and it follows the highlight's shape closely enough to keep the loss
+/// relative.
+pub fn neighbour_magnitudes(
+    pixels: &[u32],
+    p1: &[f32],
+    p2: &[f32],
+    width: usize,
+    radius: usize,
+) -> Vec<f32> {
+    let own: Vec<f32> = p1.iter().zip(p2).map(|(a, b)| a.hypot(*b)).collect();
+    if width == 0 || pixels.is_empty() {
+        return own;
+    }
+    let height = pixels
+        .iter()
+        .map(|&p| p as usize / width)
+        .max()
+        .unwrap_or(0)
+        + 1;
+    // Each pixel's ray, if the frame has one there.
+    let mut at = vec![u32::MAX; width * height];
+    for (j, &p) in pixels.iter().enumerate() {
+        if let Some(slot) = at.get_mut(p as usize) {
+            *slot = j as u32;
+        }
+    }
+    let r = radius as isize;
+    pixels
+        .iter()
+        .enumerate()
+        .map(|(j, &p)| {
+            let (x, y) = ((p as usize % width) as isize, (p as usize / width) as isize);
+            let (mut sum, mut count) = (0f64, 0usize);
+            for dy in -r..=r {
+                for dx in -r..=r {
+                    let (u, v) = (x + dx, y + dy);
+                    if (dx == 0 && dy == 0)
+                        || u < 0
+                        || v < 0
+                        || u >= width as isize
+                        || v >= height as isize
+                    {
+                        continue;
+                    }
+                    let k = at[v as usize * width + u as usize];
+                    if k != u32::MAX {
+                        sum += f64::from(own[k as usize]);
+                        count += 1;
+                    }
+                }
+            }
+            if count == 0 {
+                own[j]
+            } else {
+                (sum / count as f64) as f32
+            }
+        })
+        .collect()
 }
 
 /// A bundle made ready for training.
@@ -171,6 +248,13 @@ impl ScanData {
                     amps.push(frame.amplitude[i]);
                 }
             }
+            fr.scale = neighbour_magnitudes(
+                &fr.pixels,
+                &fr.p1,
+                &fr.p2,
+                spec.width as usize,
+                WEIGHT_RADIUS_PX,
+            );
             frames.push(fr);
         }
         if amps.is_empty() {
@@ -204,6 +288,7 @@ impl ScanData {
             set.rays.extend(&f.rays);
             set.p1.extend(f.p1.iter().map(|v| v / self.amplitude_ref));
             set.p2.extend(f.p2.iter().map(|v| v / self.amplitude_ref));
+            set.extend_scale(f, None, self.amplitude_ref);
         }
         set
     }
@@ -462,5 +547,36 @@ mod tests {
         for k in 0..120 {
             assert!(!heldout.contains(&time_code_frame(k, &heldout, 120)));
         }
+    }
+
+    #[test]
+    fn a_ray_is_weighed_by_its_neighbours_mean_magnitude_not_its_own() {
+        // A 4 x 3 frame with rays on all pixels but (3, 2); magnitudes 1..=11 (p1 = 0.6 m,
+        // p2 = 0.8 m), with (1, 1) reading 100.
+        let width = 4;
+        let pixels: Vec<u32> = (0..11).collect();
+        let magnitude: Vec<f32> = (0..11)
+            .map(|i| if i == 5 { 100.0 } else { i as f32 + 1.0 })
+            .collect();
+        let p1: Vec<f32> = magnitude.iter().map(|m| 0.6 * m).collect();
+        let p2: Vec<f32> = magnitude.iter().map(|m| 0.8 * m).collect();
+        let scale = neighbour_magnitudes(&pixels, &p1, &p2, width, 1);
+        assert_eq!(scale.len(), 11);
+        // (0, 0): neighbours (1, 0), (0, 1), (1, 1) read 2, 5 and 100.
+        assert!((scale[0] - 107.0 / 3.0).abs() < 1e-4, "{}", scale[0]);
+        // (1, 1) itself: its eight neighbours, not its own 100.
+        let around = [1.0, 2.0, 3.0, 5.0, 7.0, 9.0, 10.0, 11.0];
+        let mean = around.iter().sum::<f32>() / 8.0;
+        assert!(
+            (scale[5] - mean).abs() < 1e-4,
+            "{} against {mean}",
+            scale[5]
+        );
+        // (2, 2), on the last row: (3, 2) has no ray, so four neighbours.
+        let expected = (100.0 + 7.0 + 8.0 + 10.0) / 4.0;
+        assert!((scale[10] - expected).abs() < 1e-4, "{}", scale[10]);
+        // A ray with no neighbour keeps its own magnitude.
+        let lone = neighbour_magnitudes(&[0, 10], &[3.0, 1.0], &[4.0, 0.0], 4, 1);
+        assert_eq!(lone, vec![5.0, 1.0]);
     }
 }

@@ -31,6 +31,49 @@ pub struct TrainingSet {
     pub p1: Vec<f32>,
     /// Measured phase output 2 per ray.
     pub p2: Vec<f32>,
+    /// Each ray's reference magnitude for the relative loss
+    /// ([`crate::scan::FrameRays::scale`]), training units; empty: each ray's own
+    /// measurement. Either empty or one per ray.
+    pub scale: Vec<f32>,
+}
+
+impl TrainingSet {
+    /// The magnitude the relative loss weighs ray `i` by: its [`Self::scale`] where the
+    /// set has one, else its own measurement's magnitude.
+    pub fn weight_magnitude(&self, i: usize) -> f32 {
+        match self.scale.get(i) {
+            Some(&s) => s,
+            None => self.p1[i].hypot(self.p2[i]),
+        }
+    }
+
+    /// [`Self::weight_magnitude`] of each ray in `idx`.
+    pub fn weight_magnitudes(&self, idx: &[usize]) -> Vec<f32> {
+        idx.iter().map(|&i| self.weight_magnitude(i)).collect()
+    }
+
+    /// Appends the scales of `frame`'s rays (`chosen` of them, or all), over `unit` (the
+    /// scan's amplitude reference), after the rays of the frame were appended. A set whose
+    /// rays so far have no scale (or a frame without one) keeps none.
+    pub fn extend_scale(
+        &mut self,
+        frame: &crate::scan::FrameRays,
+        chosen: Option<&[usize]>,
+        unit: f32,
+    ) {
+        let added = chosen.map_or(frame.rays.len(), <[usize]>::len);
+        let before = self.p1.len().saturating_sub(added);
+        if frame.scale.len() != frame.rays.len() || self.scale.len() != before {
+            self.scale.clear();
+            return;
+        }
+        match chosen {
+            Some(idx) => self
+                .scale
+                .extend(idx.iter().map(|&j| frame.scale[j] / unit)),
+            None => self.scale.extend(frame.scale.iter().map(|v| v / unit)),
+        }
+    }
 }
 
 /// How training runs.
@@ -213,17 +256,28 @@ impl Trainer {
     }
 
     /// The data term of the loss for rendered `p1`, `p2` against measured `y1`, `y2`
-    /// (training units), `[1]`: plain or relative squared error, as configured.
-    pub fn data_loss(&self, p1: Tensor<1>, p2: Tensor<1>, y1: Vec<f32>, y2: Vec<f32>) -> Tensor<1> {
+    /// (training units), `[1]`: plain or relative squared error, as configured, the
+    /// relative one weighing each ray by its `magnitudes` entry
+    /// ([`TrainingSet::weight_magnitude`]).
+    pub fn data_loss(
+        &self,
+        p1: Tensor<1>,
+        p2: Tensor<1>,
+        y1: Vec<f32>,
+        y2: Vec<f32>,
+        magnitudes: &[f32],
+    ) -> Tensor<1> {
         let b = y1.len();
         let y1 = Tensor::<1>::from_data(TensorData::new(y1, [b]), &self.device);
         let y2 = Tensor::<1>::from_data(TensorData::new(y2, [b]), &self.device);
         match self.config.relative_floor {
             None => phase_loss(p1, p2, y1, y2),
-            Some(floor) => {
-                let weight = (y1.clone().powf_scalar(2.0) + y2.clone().powf_scalar(2.0))
-                    .add_scalar(floor * floor)
-                    .recip();
+            Some(_) => {
+                let weight: Vec<f32> = magnitudes
+                    .iter()
+                    .map(|&m| self.loss_weight(f64::from(m)) as f32)
+                    .collect();
+                let weight = Tensor::<1>::from_data(TensorData::new(weight, [b]), &self.device);
                 (((p1 - y1).powf_scalar(2.0) + (p2 - y2).powf_scalar(2.0)) * weight).mean()
             }
         }
@@ -252,21 +306,22 @@ impl Trainer {
         )
     }
 
-    /// The data loss's weight of a ray measuring `y1`, `y2` (training units): 1 for plain
-    /// squared error, `1 / (|y|^2 + floor^2)` for relative error.
-    pub fn loss_weight(&self, y1: f64, y2: f64) -> f64 {
+    /// The data loss's weight of a ray weighed by `magnitude`
+    /// ([`TrainingSet::weight_magnitude`], training units): 1 for plain squared error,
+    /// `1 / (magnitude^2 + floor^2)` for relative error.
+    pub fn loss_weight(&self, magnitude: f64) -> f64 {
         self.config
             .relative_floor
-            .map_or(1.0, |f| 1.0 / (y1 * y1 + y2 * y2 + f * f))
+            .map_or(1.0, |f| 1.0 / (magnitude * magnitude + f * f))
     }
 
-    /// Each ray's weight in a batch's mean data loss, for rays measuring `y1`, `y2`: its
-    /// [`Self::loss_weight`] over the batch's size.
-    pub fn batch_weights(&self, y1: &[f32], y2: &[f32]) -> Vec<f32> {
-        let b = y1.len().max(1) as f64;
-        y1.iter()
-            .zip(y2)
-            .map(|(&a, &c)| (self.loss_weight(f64::from(a), f64::from(c)) / b) as f32)
+    /// Each ray's weight in a batch's mean data loss, for rays weighed by `magnitudes`:
+    /// its [`Self::loss_weight`] over the batch's size.
+    pub fn batch_weights(&self, magnitudes: &[f32]) -> Vec<f32> {
+        let b = magnitudes.len().max(1) as f64;
+        magnitudes
+            .iter()
+            .map(|&m| (self.loss_weight(f64::from(m)) / b) as f32)
             .collect()
     }
 
@@ -289,15 +344,16 @@ impl Trainer {
         let rays = set.rays.select(&idx);
         let y1: Vec<f32> = idx.iter().map(|&i| set.p1[i]).collect();
         let y2: Vec<f32> = idx.iter().map(|&i| set.p2[i]).collect();
+        let magnitudes = set.weight_magnitudes(&idx);
         let refining = self
             .config
             .pose_refinement
             .is_some_and(|p| self.iteration >= p.start);
         let batched = std::time::Instant::now();
         let (value, forward, backward) = if self.fused_gradients() {
-            self.fused_update(&rays, &y1, &y2, refining)?
+            self.fused_update(&rays, &y1, &y2, &magnitudes, refining)?
         } else {
-            self.tensor_update(&rays, y1, y2, refining)
+            self.tensor_update(&rays, y1, y2, &magnitudes, refining)
         };
         self.iteration += 1;
         let optimised = std::time::Instant::now();
@@ -329,6 +385,7 @@ impl Trainer {
         rays: &RayBatch,
         y1: Vec<f32>,
         y2: Vec<f32>,
+        magnitudes: &[f32],
         refining: bool,
     ) -> (f32, std::time::Instant, std::time::Instant) {
         let shift = match (&self.poses, refining) {
@@ -345,7 +402,7 @@ impl Trainer {
             Some(&mut self.rng),
             &self.device,
         );
-        let data = self.data_loss(out.p1, out.p2, y1, y2);
+        let data = self.data_loss(out.p1, out.p2, y1, y2, magnitudes);
         let loss = data.clone() + out.blend.mean().mul_scalar(self.config.blend_penalty);
         let forward = std::time::Instant::now();
         let mut grads = loss.backward();
@@ -371,6 +428,7 @@ impl Trainer {
         rays: &RayBatch,
         y1: &[f32],
         y2: &[f32],
+        magnitudes: &[f32],
         refining: bool,
     ) -> Result<(f32, std::time::Instant, std::time::Instant)> {
         let b = rays.len();
@@ -382,7 +440,7 @@ impl Trainer {
         } else {
             None
         };
-        let weight = self.batch_weights(y1, y2);
+        let weight = self.batch_weights(magnitudes);
         let targets = Targets {
             p1: y1,
             p2: y2,
@@ -514,7 +572,7 @@ impl Trainer {
         };
         for (k, &i) in inside.iter().enumerate() {
             let (y1, y2) = (f64::from(set.p1[i]), f64::from(set.p2[i]));
-            let w = self.loss_weight(y1, y2);
+            let w = self.loss_weight(f64::from(set.weight_magnitude(i)));
             let (g1, g2) = (f64::from(g1[k]), f64::from(g2[k]));
             let gr = g1 * (y1 - f64::from(out.p1[k])) + g2 * (y2 - f64::from(out.p2[k]));
             let gg = g1 * g1 + g2 * g2;

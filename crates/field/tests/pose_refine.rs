@@ -203,7 +203,13 @@ fn shift_gradients_match_finite_differences() {
             None,
             &device,
         );
-        let loss = t.data_loss(out.p1, out.p2, set.p1.clone(), set.p2.clone());
+        let loss = t.data_loss(
+            out.p1,
+            out.p2,
+            set.p1.clone(),
+            set.p2.clone(),
+            &set.weight_magnitudes(&(0..set.rays.len()).collect::<Vec<_>>()),
+        );
         (loss, all)
     };
     let base = [0.002f32, -0.001, 0.0015, 0.001, -0.0005, 0.0008];

@@ -286,7 +286,13 @@ fn rotation_gradients_through_the_lobe_match_finite_differences() {
             None,
             &device,
         );
-        let loss = t.data_loss(out.p1, out.p2, set.p1.clone(), set.p2.clone());
+        let loss = t.data_loss(
+            out.p1,
+            out.p2,
+            set.p1.clone(),
+            set.p2.clone(),
+            &set.weight_magnitudes(&(0..set.rays.len()).collect::<Vec<_>>()),
+        );
         (loss, all)
     };
     let base = [0.0005f32, 0.0021, 0.0003, 0.0, 0.0, 0.0];
@@ -338,6 +344,7 @@ fn slopes_no_training_ray_saw_take_the_lobe_around_them() {
             rays: all.rays.select(&idx),
             p1: idx.iter().map(|&i| all.p1[i]).collect(),
             p2: idx.iter().map(|&i| all.p2[i]).collect(),
+            scale: Vec::new(),
         }
     };
     let seen = pick(&|i| !core(i));
