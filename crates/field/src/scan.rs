@@ -30,7 +30,7 @@ pub struct FrameRays {
     pub p1: Vec<f32>,
     /// Measured phase output 2, counts.
     pub p2: Vec<f32>,
-    /// Each ray's reference magnitude for the relative loss, counts: the mean measured
+    /// Each ray's reference magnitude for the relative loss, counts: the median measured
     /// magnitude of the frame's other rays within [`WEIGHT_RADIUS_PX`] of its pixel
     /// ([`neighbour_magnitudes`]). Empty: each ray's own measurement.
     pub scale: Vec<f32>,
@@ -41,16 +41,18 @@ pub struct FrameRays {
 pub const WEIGHT_RADIUS_PX: usize = 2;
 
 /// For each of a frame's rays at `pixels` (row-major in an image `width` wide) measuring
-/// `p1`, `p2`: the mean magnitude measured by the frame's other rays within `radius`
+/// `p1`, `p2`: the median magnitude measured by the frame's other rays within `radius`
 /// pixels, or its own magnitude when it has no such neighbour.
 ///
 /// A relative loss that weighs a ray by `1 / |y|^2` of its own noisy measurement `y`
 /// weighs the rays that read low more than those that read high, and its fit reads low by
-/// about twice the measurement's relative variance: 2% on a panel seen obliquely, where a
-/// pixel's noise is 10% (the held-out frames of a Fold4 scan rendered 1.4 to 2% dim).
-/// The neighbours' noise is independent of the ray's own, so their mean weighs without
-/// that bias, and it follows the highlight's shape closely enough to keep the loss
-/// relative.
+/// about the measurement's relative variance: 1 to 2% on a panel seen obliquely, where a
+/// pixel's noise is 10% (the held-out frames of a Fold4 scan rendered 1.4 to 2% dim). The
+/// neighbours' noise is independent of the ray's own, so they weigh without that bias. Their
+/// median, not their mean: beside the screen's outline, where the bezel's dark pixels meet
+/// the wall's bright ones, most of a pixel's neighbours lie on its own side, and the median
+/// keeps its weight that side's (a mean there weighed the wall's edge pixels as the bezel's
+/// and moved the held-out frames' registration).
 pub fn neighbour_magnitudes(
     pixels: &[u32],
     p1: &[f32],
@@ -81,7 +83,7 @@ pub fn neighbour_magnitudes(
         .enumerate()
         .map(|(j, &p)| {
             let (x, y) = ((p as usize % width) as isize, (p as usize / width) as isize);
-            let (mut sum, mut count) = (0f64, 0usize);
+            let mut near: Vec<f32> = Vec::with_capacity((2 * radius + 1).pow(2));
             for dy in -r..=r {
                 for dx in -r..=r {
                     let (u, v) = (x + dx, y + dy);
@@ -95,18 +97,28 @@ pub fn neighbour_magnitudes(
                     }
                     let k = at[v as usize * width + u as usize];
                     if k != u32::MAX {
-                        sum += f64::from(own[k as usize]);
-                        count += 1;
+                        near.push(own[k as usize]);
                     }
                 }
             }
-            if count == 0 {
-                own[j]
-            } else {
-                (sum / count as f64) as f32
-            }
+            median(&mut near).unwrap_or(own[j])
         })
         .collect()
+}
+
+/// The median of `values` (the mean of the middle two of an even count), reordering them;
+/// `None` when empty.
+fn median(values: &mut [f32]) -> Option<f32> {
+    if values.is_empty() {
+        return None;
+    }
+    values.sort_by(f32::total_cmp);
+    let n = values.len();
+    Some(if n % 2 == 1 {
+        values[n / 2]
+    } else {
+        0.5 * (values[n / 2 - 1] + values[n / 2])
+    })
 }
 
 /// A bundle made ready for training.
@@ -550,7 +562,7 @@ mod tests {
     }
 
     #[test]
-    fn a_ray_is_weighed_by_its_neighbours_mean_magnitude_not_its_own() {
+    fn a_ray_is_weighed_by_its_neighbours_median_magnitude_not_its_own() {
         // A 4 x 3 frame with rays on all pixels but (3, 2); magnitudes 1..=11 (p1 = 0.6 m,
         // p2 = 0.8 m), with (1, 1) reading 100.
         let width = 4;
@@ -563,20 +575,28 @@ mod tests {
         let scale = neighbour_magnitudes(&pixels, &p1, &p2, width, 1);
         assert_eq!(scale.len(), 11);
         // (0, 0): neighbours (1, 0), (0, 1), (1, 1) read 2, 5 and 100.
-        assert!((scale[0] - 107.0 / 3.0).abs() < 1e-4, "{}", scale[0]);
-        // (1, 1) itself: its eight neighbours, not its own 100.
-        let around = [1.0, 2.0, 3.0, 5.0, 7.0, 9.0, 10.0, 11.0];
-        let mean = around.iter().sum::<f32>() / 8.0;
-        assert!(
-            (scale[5] - mean).abs() < 1e-4,
-            "{} against {mean}",
-            scale[5]
-        );
-        // (2, 2), on the last row: (3, 2) has no ray, so four neighbours.
-        let expected = (100.0 + 7.0 + 8.0 + 10.0) / 4.0;
-        assert!((scale[10] - expected).abs() < 1e-4, "{}", scale[10]);
+        assert!((scale[0] - 5.0).abs() < 1e-4, "{}", scale[0]);
+        // (1, 1) itself: its eight neighbours 1, 2, 3, 5, 7, 9, 10, 11, not its own 100.
+        assert!((scale[5] - 6.0).abs() < 1e-4, "{}", scale[5]);
+        // (2, 2), on the last row: (3, 2) has no ray, so four neighbours: 100, 7, 8, 10.
+        assert!((scale[10] - 9.0).abs() < 1e-4, "{}", scale[10]);
         // A ray with no neighbour keeps its own magnitude.
         let lone = neighbour_magnitudes(&[0, 10], &[3.0, 1.0], &[4.0, 0.0], 4, 1);
         assert_eq!(lone, vec![5.0, 1.0]);
+    }
+
+    #[test]
+    fn beside_an_edge_a_ray_is_weighed_as_its_own_side() {
+        // A 10 x 5 frame, dark (1) left of column 5 and bright (50) from it.
+        let width = 10;
+        let pixels: Vec<u32> = (0..50).collect();
+        let p1: Vec<f32> = (0..50)
+            .map(|i| if i % width < 5 { 1.0 } else { 50.0 })
+            .collect();
+        let p2 = vec![0.0; 50];
+        let scale = neighbour_magnitudes(&pixels, &p1, &p2, width, 2);
+        for (i, (&s, &own)) in scale.iter().zip(&p1).enumerate() {
+            assert_eq!(s, own, "pixel {i}: scale {s}, own {own}");
+        }
     }
 }

@@ -20,7 +20,7 @@ const NOISE: f64 = 0.15;
 const FAN: (usize, usize) = (40, 20);
 
 /// The views' rays, their noisy measurements and the noise-free truth; with `scaled`, each
-/// ray's scale is its fan neighbours' mean measured magnitude.
+/// ray's scale is its fan neighbours' median measured magnitude.
 fn views(scaled: bool) -> (TrainingSet, Vec<(f32, f32)>) {
     let mut set = TrainingSet::default();
     let mut truth = Vec::new();
