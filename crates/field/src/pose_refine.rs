@@ -353,10 +353,7 @@ pub fn refined_poses(trainer: &Trainer, data: &ScanData, seed: u64) -> Result<Re
         let Some(f) = data.frames.get(k) else {
             continue;
         };
-        set.rays.extend(&f.rays);
-        set.p1.extend(f.p1.iter().map(|v| v / data.amplitude_ref));
-        set.p2.extend(f.p2.iter().map(|v| v / data.amplitude_ref));
-        set.extend_scale(f, None, data.amplitude_ref);
+        set.extend_frame(f, None, data.amplitude_ref);
         rows.extend(std::iter::repeat_n(row as i64, f.rays.len()));
     }
     let mut fitted = fit_frozen(trainer, &set, &rows, data.heldout.len(), &config, seed)?;

@@ -324,12 +324,7 @@ pub fn registration_set(
             continue;
         };
         let chosen = informative_rays(f, data.sensor.width as usize, floor_counts, rays_per_frame);
-        set.rays.extend(&f.rays.select(&chosen));
-        set.p1
-            .extend(chosen.iter().map(|&j| f.p1[j] / data.amplitude_ref));
-        set.p2
-            .extend(chosen.iter().map(|&j| f.p2[j] / data.amplitude_ref));
-        set.extend_scale(f, Some(&chosen), data.amplitude_ref);
+        set.extend_frame(f, Some(&chosen), data.amplitude_ref);
         rows.extend(std::iter::repeat_n(row as i64, chosen.len()));
     }
     (set, rows)

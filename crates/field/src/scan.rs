@@ -297,10 +297,7 @@ impl ScanData {
             .iter()
             .filter(|f| !self.heldout.contains(&f.frame))
         {
-            set.rays.extend(&f.rays);
-            set.p1.extend(f.p1.iter().map(|v| v / self.amplitude_ref));
-            set.p2.extend(f.p2.iter().map(|v| v / self.amplitude_ref));
-            set.extend_scale(f, None, self.amplitude_ref);
+            set.extend_frame(f, None, self.amplitude_ref);
         }
         set
     }

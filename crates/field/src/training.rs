@@ -52,26 +52,39 @@ impl TrainingSet {
         idx.iter().map(|&i| self.weight_magnitude(i)).collect()
     }
 
-    /// Appends the scales of `frame`'s rays (`chosen` of them, or all), over `unit` (the
-    /// scan's amplitude reference), after the rays of the frame were appended. A set whose
-    /// rays so far have no scale (or a frame without one) keeps none.
-    pub fn extend_scale(
+    /// Every ray's [`Self::weight_magnitude`], in order.
+    pub fn all_weight_magnitudes(&self) -> Vec<f32> {
+        (0..self.p1.len())
+            .map(|i| self.weight_magnitude(i))
+            .collect()
+    }
+
+    /// Appends `frame`'s rays (`chosen` of them, or all) with their measurements and scales
+    /// over `unit` (the scan's amplitude reference, giving training units). A set whose
+    /// rays so far have no scale, or a frame without one, leaves the set with none.
+    pub fn extend_frame(
         &mut self,
         frame: &crate::scan::FrameRays,
         chosen: Option<&[usize]>,
         unit: f32,
     ) {
-        let added = chosen.map_or(frame.rays.len(), <[usize]>::len);
-        let before = self.p1.len().saturating_sub(added);
-        if frame.scale.len() != frame.rays.len() || self.scale.len() != before {
-            self.scale.clear();
-            return;
-        }
+        let all: Vec<usize> = match chosen {
+            Some(_) => Vec::new(),
+            None => (0..frame.rays.len()).collect(),
+        };
+        let idx = chosen.unwrap_or(&all);
+        let scaled = frame.scale.len() == frame.rays.len() && self.scale.len() == self.p1.len();
         match chosen {
-            Some(idx) => self
-                .scale
-                .extend(idx.iter().map(|&j| frame.scale[j] / unit)),
-            None => self.scale.extend(frame.scale.iter().map(|v| v / unit)),
+            Some(idx) => self.rays.extend(&frame.rays.select(idx)),
+            None => self.rays.extend(&frame.rays),
+        }
+        self.p1.extend(idx.iter().map(|&j| frame.p1[j] / unit));
+        self.p2.extend(idx.iter().map(|&j| frame.p2[j] / unit));
+        if scaled {
+            self.scale
+                .extend(idx.iter().map(|&j| frame.scale[j] / unit));
+        } else {
+            self.scale.clear();
         }
     }
 }

@@ -208,7 +208,7 @@ fn shift_gradients_match_finite_differences() {
             out.p2,
             set.p1.clone(),
             set.p2.clone(),
-            &set.weight_magnitudes(&(0..set.rays.len()).collect::<Vec<_>>()),
+            &set.all_weight_magnitudes(),
         );
         (loss, all)
     };

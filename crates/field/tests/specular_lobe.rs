@@ -291,7 +291,7 @@ fn rotation_gradients_through_the_lobe_match_finite_differences() {
             out.p2,
             set.p1.clone(),
             set.p2.clone(),
-            &set.weight_magnitudes(&(0..set.rays.len()).collect::<Vec<_>>()),
+            &set.all_weight_magnitudes(),
         );
         (loss, all)
     };
