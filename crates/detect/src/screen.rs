@@ -116,17 +116,13 @@ impl Screen {
             .collect();
         distances.sort_by(f64::total_cmp);
         let median_distance_m = distances[distances.len() / 2];
-        // The slab's extent is the outline's plus a margin. The outline was eroded, but it
-        // also takes in the panel's bezel, which is as dark: on the phone presets the two
-        // cancel to within a millimetre, so only the margin is undone.
+        // The slab's screen is the outline's extent (the slab's box less its margin, or
+        // where the frames seeing it whole agree). The outline was eroded, but it also takes
+        // in the panel's bezel, which is as dark: on the phone presets the two cancel to
+        // within a millimetre.
         let footprint = median_distance_m / spec.intrinsics.fx;
         let m = config.slab.margin_m;
-        let rect = [
-            slab.min[0] + m,
-            slab.min[1] + m,
-            slab.max[0] - m,
-            slab.max[1] - m,
-        ];
+        let rect = slab.screen_rect(m);
         let (w, h) = (rect[2] - rect[0], rect[3] - rect[1]);
         if !(w > 0.0 && h > 0.0) {
             return Err(DetectError::NoScreen(format!(

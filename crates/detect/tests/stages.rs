@@ -24,6 +24,7 @@ fn phone_screen() -> Screen {
             max: [0.085, 0.045, 0.04],
             plane_scatter_m: 0.0,
             screen_pixels: 0,
+            screen: None,
         },
         rect: [-0.075, -0.035, 0.075, 0.035],
         grid: ReflectionGrid { rows: 5, cols: 10 },

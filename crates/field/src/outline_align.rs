@@ -693,18 +693,6 @@ fn shift_from_sides(sides: [(Option<f64>, [f64; 2]); 4]) -> Option<[f64; 2]> {
     (det > 0.25).then(|| [(c * r0 - b * r1) / det, (a * r1 - b * r0) / det])
 }
 
-/// The screen's rectangle on `slab`'s plane (`[x0, y0, x1, y1]`, local metres): the slab's
-/// extent less its margin.
-fn screen_rect(slab: &ScreenSlab, config: &SlabConfig) -> [f64; 4] {
-    let m = config.margin_m;
-    [
-        slab.min[0] + m,
-        slab.min[1] + m,
-        slab.max[0] - m,
-        slab.max[1] - m,
-    ]
-}
-
 /// Aligns the poses of a scan without poses, as [`crate::pose_init::initial_poses`] found
 /// them, to each frame's whole screen region, as [`align_to_outline`] aligns a tracked
 /// scan's: the frames placed from their own screen and those placed between their
@@ -727,7 +715,7 @@ pub fn align_found_poses(
 ) -> crate::Result<(Vec<Pose>, AlignReport)> {
     let seeds =
         ScreenHint::resolve(config.prompt.as_ref(), spec, frames, poses)?.seeds(spec, poses);
-    let rect = screen_rect(slab, config);
+    let rect = slab.screen_rect(config.margin_m);
     Ok(align_to_outline(
         spec, frames, poses, slab, rect, &seeds, config,
     ))
@@ -759,8 +747,13 @@ pub fn aligned_poses(
     if !config.level_to_wall || rounds == 0 {
         return Ok((aligned, slab, report));
     }
-    let (levelled, levelling) =
-        level_poses_to_background(spec, frames, &aligned, &slab, screen_rect(&slab, config));
+    let (levelled, levelling) = level_poses_to_background(
+        spec,
+        frames,
+        &aligned,
+        &slab,
+        slab.screen_rect(config.margin_m),
+    );
     if levelling.turned == 0 {
         return Ok((aligned, slab, report));
     }
@@ -792,7 +785,7 @@ fn outline_rounds(
         ScreenHint::resolve(config.prompt.as_ref(), spec, frames, poses)?.seeds(spec, poses);
     for _ in 0..rounds {
         let slab = ScreenSlab::estimate_with_outline_poses(spec, frames, &current, poses, config)?;
-        let rect = screen_rect(&slab, config);
+        let rect = slab.screen_rect(config.margin_m);
         (current, report) = align_to_outline(spec, frames, poses, &slab, rect, &seeds, config);
     }
     let slab = ScreenSlab::estimate_with_outline_poses(spec, frames, &current, poses, config)?;

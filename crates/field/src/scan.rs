@@ -525,6 +525,7 @@ mod tests {
             max: [0.725, 0.425, 0.04],
             plane_scatter_m: 0.001,
             screen_pixels: 1000,
+            screen: None,
         };
         let layout = FieldLayout::for_slab(
             &slab,

@@ -40,6 +40,12 @@ pub struct ScreenSlab {
     pub plane_scatter_m: f64,
     /// Screen pixels the fit used, over all frames.
     pub screen_pixels: usize,
+    /// The screen's rectangle on the plane, `[x0, y0, x1, y1]` local metres, where the frames
+    /// that see it whole agree on a narrower one than the box less its margin (the union of
+    /// what all frames see, which a few frames' pose errors widen): see
+    /// [`ScreenSlab::screen_rect`]. Absent in slabs saved before it was kept.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub screen: Option<[f64; 4]>,
 }
 
 /// How the slab is found.
@@ -636,17 +642,129 @@ fn edge_aligned_turn(points: &[[f64; 2]]) -> f64 {
     best.0
 }
 
+/// The share of a frame's screen crossings (and of all frames' crossings pooled) left out at
+/// each end of its extent along an axis: a stray pixel does not widen the screen.
+const EXTENT_TRIM: f64 = 0.002;
+/// Crossings a frame needs for its own extent to count.
+const MIN_FRAME_CROSSINGS: usize = 50;
+/// Frames with [`MIN_FRAME_CROSSINGS`] a scan needs before their agreement is looked for.
+const MIN_EXTENT_FRAMES: usize = 5;
+/// The quantile of the frames' spans along an axis taken as the screen's whole width there.
+const WHOLE_SPAN_QUANTILE: f64 = 0.9;
+/// A frame whose span along an axis is at least this share of the whole width sees the
+/// screen whole along it.
+const WHOLE_SPAN_SHARE: f64 = 0.9;
+/// The share of frames that must see the screen whole along an axis for their agreement to
+/// place its edges there.
+const MIN_WHOLE_FRAMES_SHARE: f64 = 0.5;
+/// The most the centres of the frames that see the screen whole may spread along an axis
+/// (their 10% to 90% range), as a share of its width, for them to agree: pose errors move
+/// them by millimetres, while frames that each see another part of a screen too large for
+/// any of them to see whole (all spans alike, as the sensor's view cuts them) spread far.
+const MAX_CENTRE_SPREAD_SHARE: f64 = 0.1;
+
+/// The `q` quantile of `v` (sorted in place; `v` not empty).
+fn quantile(v: &mut [f64], q: f64) -> f64 {
+    v.sort_by(f64::total_cmp);
+    v[((v.len() - 1) as f64 * q) as usize]
+}
+
+/// The screen's extent on the slab's plane, along its `x` and `y` axes (`(low, high)`,
+/// metres), from every frame's screen crossings.
+///
+/// Pooling every frame's crossings gives the union of what the frames see, and so the
+/// outermost of them: a few frames whose tracked poses are off by millimetres widen the screen
+/// by as much, and training and scoring then take rays that pass beside the panel for the
+/// screen's. Where most frames see the screen whole along an axis, their spans agree: the
+/// screen is as wide as the widest of them ([`WHOLE_SPAN_QUANTILE`]) and centred where those
+/// frames' centres agree (their median, the centres within [`MAX_CENTRE_SPREAD_SHARE`] of the
+/// width), and frames that disagree drop out. Where few frames do (a large or translucent
+/// panel seen in parts), only the union is known.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct ScreenExtent {
+    /// The pooled crossings' extent, per axis.
+    union: [(f64, f64); 2],
+    /// The extent the frames that see the screen whole agree on, per axis, within the union;
+    /// `None` along an axis too few frames see whole.
+    agreed: [Option<(f64, f64)>; 2],
+}
+
+impl ScreenExtent {
+    /// The extent of `per_frame`, each frame's crossings (plane coordinates, metres).
+    fn of_frames(per_frame: &[Vec<[f64; 2]>]) -> Self {
+        let axis = |k: usize| -> ((f64, f64), Option<(f64, f64)>) {
+            let mut pooled: Vec<f64> = per_frame.iter().flatten().map(|p| p[k]).collect();
+            if pooled.is_empty() {
+                return ((0.0, 0.0), None);
+            }
+            let union = (
+                quantile(&mut pooled, EXTENT_TRIM),
+                quantile(&mut pooled, 1.0 - EXTENT_TRIM),
+            );
+            let spans: Vec<(f64, f64)> = per_frame
+                .iter()
+                .filter(|f| f.len() >= MIN_FRAME_CROSSINGS)
+                .map(|f| {
+                    let mut v: Vec<f64> = f.iter().map(|p| p[k]).collect();
+                    (
+                        quantile(&mut v, EXTENT_TRIM),
+                        quantile(&mut v, 1.0 - EXTENT_TRIM),
+                    )
+                })
+                .collect();
+            if spans.len() < MIN_EXTENT_FRAMES {
+                return (union, None);
+            }
+            let mut widths: Vec<f64> = spans.iter().map(|s| s.1 - s.0).collect();
+            let width = quantile(&mut widths, WHOLE_SPAN_QUANTILE);
+            let mut centres: Vec<f64> = spans
+                .iter()
+                .filter(|s| s.1 - s.0 >= WHOLE_SPAN_SHARE * width)
+                .map(|s| 0.5 * (s.0 + s.1))
+                .collect();
+            if (centres.len() as f64) < MIN_WHOLE_FRAMES_SHARE * spans.len() as f64 {
+                return (union, None);
+            }
+            let spread = quantile(&mut centres, 0.9) - quantile(&mut centres, 0.1);
+            if spread > MAX_CENTRE_SPREAD_SHARE * width {
+                return (union, None);
+            }
+            let centre = quantile(&mut centres, 0.5);
+            let (lo, hi) = (
+                (centre - 0.5 * width).max(union.0),
+                (centre + 0.5 * width).min(union.1),
+            );
+            (union, (hi > lo).then_some((lo, hi)))
+        };
+        let ((ux, ax), (uy, ay)) = (axis(0), axis(1));
+        Self {
+            union: [ux, uy],
+            agreed: [ax, ay],
+        }
+    }
+
+    /// The screen's rectangle, `[x0, y0, x1, y1]`, where the frames agree on a narrower
+    /// extent than the union along at least one axis (the union along the other).
+    fn agreed(&self) -> Option<[f64; 4]> {
+        let [ux, uy] = self.union;
+        let narrower = |a: Option<(f64, f64)>, u: (f64, f64)| a.filter(|a| *a != u);
+        if narrower(self.agreed[0], ux).is_none() && narrower(self.agreed[1], uy).is_none() {
+            return None;
+        }
+        let (x0, x1) = self.agreed[0].unwrap_or(ux);
+        let (y0, y1) = self.agreed[1].unwrap_or(uy);
+        Some([x0, y0, x1, y1])
+    }
+}
+
 impl ScreenSlab {
-    /// Whether `ray` meets the screen itself: it crosses the surface inside the slab less
-    /// `margin_m` on each side. Through the margin a ray sees the wall behind, which the slab
+    /// Whether `ray` meets the screen itself: it crosses the surface inside
+    /// [`ScreenSlab::screen_rect`]. Through the margin a ray sees the wall behind, which the slab
     /// cannot hold, so only these rays are trained on and scored.
     pub fn meets_screen(&self, ray: &SlabRay, margin_m: f64) -> bool {
-        ray.surface_crossing().is_some_and(|(cx, cy)| {
-            cx >= self.min[0] + margin_m
-                && cx <= self.max[0] - margin_m
-                && cy >= self.min[1] + margin_m
-                && cy <= self.max[1] - margin_m
-        })
+        let [x0, y0, x1, y1] = self.screen_rect(margin_m);
+        ray.surface_crossing()
+            .is_some_and(|(cx, cy)| cx >= x0 && cx <= x1 && cy >= y0 && cy <= y1)
     }
 
     /// The ray of pixel index `pixel` (`v * width + u`) from `pose`, in the slab's frame, if it
@@ -785,23 +903,25 @@ impl ScreenSlab {
             Translation3::from(origin),
             UnitQuaternion::from_rotation_matrix(&rot),
         );
-        let (mut xs, mut ys): (Vec<f64>, Vec<f64>) = kept
-            .iter()
-            .map(|q| {
-                // Where the ray crosses the plane: exact, unlike the noisy measured point.
-                let s0 = (origin - q.origin).dot(&normal) / q.ray.dot(&normal);
-                let l = iso
-                    .inverse_transform_point(&Point3::from(q.origin + q.ray * s0))
-                    .coords;
-                (l.x, l.y)
-            })
-            .unzip();
-        let q = |v: &mut Vec<f64>, f: f64| {
-            v.sort_by(f64::total_cmp);
-            v[((v.len() - 1) as f64 * f) as usize]
-        };
-        let (x0, x1) = (q(&mut xs, 0.002), q(&mut xs, 0.998));
-        let (y0, y1) = (q(&mut ys, 0.002), q(&mut ys, 0.998));
+        // Where each ray crosses the plane (exact, unlike the noisy measured point), frame by
+        // frame: a frame's pixels are consecutive in `kept` and share its sensor's position.
+        let mut per_frame: Vec<Vec<[f64; 2]>> = Vec::new();
+        let mut last_origin: Option<Vector3<f64>> = None;
+        for q in &kept {
+            let s0 = (origin - q.origin).dot(&normal) / q.ray.dot(&normal);
+            let l = iso
+                .inverse_transform_point(&Point3::from(q.origin + q.ray * s0))
+                .coords;
+            if last_origin != Some(q.origin) {
+                per_frame.push(Vec::new());
+                last_origin = Some(q.origin);
+            }
+            if let Some(frame) = per_frame.last_mut() {
+                frame.push([l.x, l.y]);
+            }
+        }
+        let extent = ScreenExtent::of_frames(&per_frame);
+        let [(x0, x1), (y0, y1)] = extent.union;
         let total_w: f64 = kept.iter().map(|q| q.weight).sum();
         let mean_w = total_w / kept.len() as f64;
         Ok(Self {
@@ -810,7 +930,20 @@ impl ScreenSlab {
             max: [x1 + config.margin_m, y1 + config.margin_m, config.back_m],
             plane_scatter_m: scale / mean_w.sqrt(),
             screen_pixels: kept.len(),
+            screen: extent.agreed(),
         })
+    }
+
+    /// The screen's rectangle on the plane, `[x0, y0, x1, y1]` local metres: where the frames
+    /// that see the screen whole agree on it ([`ScreenSlab::screen`]), else the box less
+    /// `margin_m` on each side.
+    pub fn screen_rect(&self, margin_m: f64) -> [f64; 4] {
+        self.screen.unwrap_or([
+            self.min[0] + margin_m,
+            self.min[1] + margin_m,
+            self.max[0] - margin_m,
+            self.max[1] - margin_m,
+        ])
     }
 
     /// A world point in the slab's local frame.
@@ -880,6 +1013,7 @@ mod tests {
             max: [0.1, 0.05, 0.04],
             plane_scatter_m: 0.0,
             screen_pixels: 0,
+            screen: None,
         }
     }
 
@@ -934,5 +1068,92 @@ mod tests {
         let (o, d) = pixel_ray(&spec, &pose, spec.intrinsics.cx, spec.intrinsics.cy);
         assert!((o - Vector3::new(0.0, 0.0, -0.6)).norm() < 1e-12);
         assert!((d - Vector3::z()).norm() < 1e-9);
+    }
+
+    /// A frame's screen crossings: a regular grid over `[x0, x1] x [y0, y1]`, 4 mm apart.
+    fn crossings(x0: f64, x1: f64, y0: f64, y1: f64) -> Vec<[f64; 2]> {
+        let (nx, ny) = (((x1 - x0) / 0.004) as usize, ((y1 - y0) / 0.004) as usize);
+        (0..=nx)
+            .flat_map(|i| {
+                (0..=ny).map(move |j| {
+                    [
+                        x0 + (x1 - x0) * i as f64 / nx as f64,
+                        y0 + (y1 - y0) * j as f64 / ny as f64,
+                    ]
+                })
+            })
+            .collect()
+    }
+
+    #[test]
+    fn frames_seeing_the_screen_whole_place_it_where_they_agree_not_where_a_few_stray() {
+        // A 180 x 150 mm screen; 6 of 30 frames see it 8 mm to the left (their poses off).
+        let frames: Vec<Vec<[f64; 2]>> = (0..30)
+            .map(|k| {
+                let dx = if k < 6 {
+                    -0.008
+                } else {
+                    0.0005 * (k % 3) as f64
+                };
+                crossings(-0.09 + dx, 0.09 + dx, -0.075, 0.075)
+            })
+            .collect();
+        let e = ScreenExtent::of_frames(&frames);
+        // The union takes in the stray frames.
+        assert!((e.union[0].0 + 0.098).abs() < 1e-3, "{:?}", e.union);
+        let [x0, y0, x1, y1] = e.agreed().expect("most frames agree");
+        assert!(
+            (x0 + 0.09).abs() < 1.5e-3 && (x1 - 0.09).abs() < 1.5e-3,
+            "{x0} {x1}"
+        );
+        // Along y every frame agrees with the union.
+        assert!((y0 - e.union[1].0).abs() < 1e-12 && (y1 - e.union[1].1).abs() < 1e-12);
+    }
+
+    #[test]
+    fn frames_that_each_see_a_part_of_the_screen_leave_it_the_union() {
+        // A 1.4 m screen seen 0.5 m at a time, the views sliding across it: every span is
+        // alike, but their centres spread over most of the screen.
+        let frames: Vec<Vec<[f64; 2]>> = (0..20)
+            .map(|k| {
+                let x0 = -0.7 + 0.9 * k as f64 / 19.0;
+                crossings(x0, x0 + 0.5, -0.1, 0.1)
+            })
+            .collect();
+        let e = ScreenExtent::of_frames(&frames);
+        assert_eq!(e.agreed[0], None);
+        // The union (less its trimmed stray crossings, here the ends few frames reach).
+        assert!(
+            (e.union[0].0 + 0.7).abs() < 0.03 && (e.union[0].1 - 0.7).abs() < 0.03,
+            "{:?}",
+            e.union
+        );
+        // Frames that see only parts of it at different widths: too few see it whole.
+        let parts: Vec<Vec<[f64; 2]>> = (0..20)
+            .map(|k| crossings(-0.7, -0.7 + 0.07 * (k + 1) as f64, -0.1, 0.1))
+            .collect();
+        let e = ScreenExtent::of_frames(&parts);
+        assert_eq!(e.agreed[0], None);
+        // Too few frames to tell.
+        let e = ScreenExtent::of_frames(&frames[..4]);
+        assert_eq!(e.agreed(), None);
+    }
+
+    #[test]
+    fn a_slab_keeps_its_screen_through_serde_and_reads_older_ones_without_it() {
+        let mut s = slab();
+        let unset = s.screen_rect(0.01);
+        for (a, b) in unset.iter().zip([-0.09, -0.04, 0.09, 0.04]) {
+            assert!((a - b).abs() < 1e-12, "{unset:?}");
+        }
+        s.screen = Some([-0.08, -0.04, 0.085, 0.04]);
+        assert_eq!(s.screen_rect(0.01), [-0.08, -0.04, 0.085, 0.04]);
+        let json = serde_json::to_string(&s).expect("serialises");
+        let back: ScreenSlab = serde_json::from_str(&json).expect("reads back");
+        assert_eq!(back, s);
+        let older = json.replace(r#","screen":[-0.08,-0.04,0.085,0.04]"#, "");
+        assert_ne!(older, json);
+        let back: ScreenSlab = serde_json::from_str(&older).expect("reads an older slab");
+        assert_eq!(back.screen, None);
     }
 }

@@ -57,6 +57,7 @@ fn phone_slab() -> ScreenSlab {
         max: [0.085, 0.045, 0.04],
         plane_scatter_m: 0.0,
         screen_pixels: 0,
+        screen: None,
     }
 }
 
