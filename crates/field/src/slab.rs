@@ -679,7 +679,8 @@ fn quantile(v: &mut [f64], q: f64) -> f64 {
 /// screen is as wide as the widest of them ([`WHOLE_SPAN_QUANTILE`]) and centred where those
 /// frames' centres agree (their median, the centres within [`MAX_CENTRE_SPREAD_SHARE`] of the
 /// width), and frames that disagree drop out. Where few frames do (a large or translucent
-/// panel seen in parts), only the union is known.
+/// panel seen in parts), only the union is known. Where an operator's corners drew the
+/// frames' masks, [`ScreenSlab::estimate`] keeps the union: it is their quad.
 #[derive(Debug, Clone, Copy, PartialEq)]
 struct ScreenExtent {
     /// The pooled crossings' extent, per axis.
@@ -922,6 +923,14 @@ impl ScreenSlab {
         }
         let extent = ScreenExtent::of_frames(&per_frame);
         let [(x0, x1), (y0, y1)] = extent.union;
+        // An operator's corners draw every frame's mask from one quad on the plane, so the
+        // frames' spans are that quad less each frame's erosion, not evidence of their own:
+        // the quad (the union) is the screen.
+        let screen = if matches!(hint, ScreenHint::Quad(_)) {
+            None
+        } else {
+            extent.agreed()
+        };
         let total_w: f64 = kept.iter().map(|q| q.weight).sum();
         let mean_w = total_w / kept.len() as f64;
         Ok(Self {
@@ -930,7 +939,7 @@ impl ScreenSlab {
             max: [x1 + config.margin_m, y1 + config.margin_m, config.back_m],
             plane_scatter_m: scale / mean_w.sqrt(),
             screen_pixels: kept.len(),
-            screen: extent.agreed(),
+            screen,
         })
     }
 
