@@ -132,7 +132,7 @@ pub(crate) fn background_plane(
             if on_plane.dot(&ex).abs() < half[0] && on_plane.dot(&ey).abs() < half[1] {
                 continue;
             }
-            let Some(q) = ScreenPoint::measured(o, d, frame, i, spec.modulation_hz) else {
+            let Some(q) = ScreenPoint::measured(0, o, d, frame, i, spec.modulation_hz) else {
                 continue;
             };
             if q.distance < crossing + BEHIND_SCREEN_M / along {
@@ -537,6 +537,7 @@ mod tests {
                 .normalize();
                 let (a, beyond) = read(&ray);
                 points.push(ScreenPoint {
+                    frame: 0,
                     origin: Vector3::zeros(),
                     ray,
                     distance: origin.dot(&normal) / ray.dot(&normal) + beyond,

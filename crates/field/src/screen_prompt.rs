@@ -178,6 +178,7 @@ impl ScreenHint {
                     let a = f64::from(frame.amplitude[i]);
                     let (origin, ray) = pixel_ray(spec, pose, u, v);
                     points.push(ScreenPoint {
+                        frame: k,
                         origin,
                         ray,
                         distance,

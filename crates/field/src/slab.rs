@@ -360,6 +360,8 @@ pub(crate) fn on_mask_edge(mask: &[bool], i: usize, w: usize, h: usize) -> bool 
 /// inverse of its depth variance, amplitude squared) as measured and as capped for the fit.
 #[derive(Debug, Clone, Copy)]
 pub(crate) struct ScreenPoint {
+    /// Index of the frame it was seen in, among the frames its set was gathered from.
+    pub(crate) frame: usize,
     pub(crate) origin: Vector3<f64>,
     pub(crate) ray: Vector3<f64>,
     pub(crate) distance: f64,
@@ -368,10 +370,11 @@ pub(crate) struct ScreenPoint {
 }
 
 impl ScreenPoint {
-    /// Pixel `i` of `frame` seen along the ray from `origin` in direction `ray`: its distance
-    /// from its phase outputs at `modulation_hz`, weighted by its amplitude squared (not yet
-    /// capped). `None` when it returned no light.
+    /// Pixel `i` of `frame` (index `frame_index` of its set) seen along the ray from
+    /// `origin` in direction `ray`: its distance from its phase outputs at `modulation_hz`,
+    /// weighted by its amplitude squared (not yet capped). `None` when it returned no light.
     pub(crate) fn measured(
+        frame_index: usize,
         origin: Vector3<f64>,
         ray: Vector3<f64>,
         frame: &PhaseFrame,
@@ -384,6 +387,7 @@ impl ScreenPoint {
         };
         let a = po.amplitude();
         (a > 0.0).then(|| Self {
+            frame: frame_index,
             origin,
             ray,
             distance: po.distance_m(modulation_hz),
@@ -533,7 +537,7 @@ pub(crate) fn screen_points(
     let w = spec.width as usize;
     let mut points: Vec<ScreenPoint> = Vec::new();
     let mut refused: Vec<MaskRefusal> = Vec::new();
-    for (frame, pose) in frames.iter().zip(poses) {
+    for (k, (frame, pose)) in frames.iter().zip(poses).enumerate() {
         let mask = match try_screen_mask(spec, frame, hint.seed_for(spec, pose), config) {
             Ok(mask) => mask,
             Err(why) => {
@@ -547,7 +551,7 @@ pub(crate) fn screen_points(
             .filter(|(i, m)| **m && !frame.saturated[*i])
         {
             let (o, d) = pixel_ray(spec, pose, (i % w) as f64, (i / w) as f64);
-            points.extend(ScreenPoint::measured(o, d, frame, i, spec.modulation_hz));
+            points.extend(ScreenPoint::measured(k, o, d, frame, i, spec.modulation_hz));
         }
     }
     if points.len() < 100 {
@@ -662,6 +666,28 @@ const MIN_WHOLE_FRAMES_SHARE: f64 = 0.5;
 /// them by millimetres, while frames that each see another part of a screen too large for
 /// any of them to see whole (all spans alike, as the sensor's view cuts them) spread far.
 const MAX_CENTRE_SPREAD_SHARE: f64 = 0.1;
+
+/// The plane coordinates `crossing` gives each point of `points`, frame by frame: a frame's
+/// points are consecutive, and frames are told apart by [`ScreenPoint::frame`]. Not by the
+/// sensor's position: a sensor at rest (on a stand, or between moves) gives consecutive
+/// frames the same position, and pooled into one they would count as a single frame's view.
+fn crossings_per_frame(
+    points: &[ScreenPoint],
+    crossing: impl Fn(&ScreenPoint) -> [f64; 2],
+) -> Vec<Vec<[f64; 2]>> {
+    let mut per_frame: Vec<Vec<[f64; 2]>> = Vec::new();
+    let mut last_frame: Option<usize> = None;
+    for q in points {
+        if last_frame != Some(q.frame) {
+            per_frame.push(Vec::new());
+            last_frame = Some(q.frame);
+        }
+        if let Some(frame) = per_frame.last_mut() {
+            frame.push(crossing(q));
+        }
+    }
+    per_frame
+}
 
 /// The `q` quantile of `v` (sorted in place; `v` not empty).
 fn quantile(v: &mut [f64], q: f64) -> f64 {
@@ -904,23 +930,14 @@ impl ScreenSlab {
             Translation3::from(origin),
             UnitQuaternion::from_rotation_matrix(&rot),
         );
-        // Where each ray crosses the plane (exact, unlike the noisy measured point), frame by
-        // frame: a frame's pixels are consecutive in `kept` and share its sensor's position.
-        let mut per_frame: Vec<Vec<[f64; 2]>> = Vec::new();
-        let mut last_origin: Option<Vector3<f64>> = None;
-        for q in &kept {
+        // Where each ray crosses the plane (exact, unlike the noisy measured point).
+        let per_frame = crossings_per_frame(&kept, |q| {
             let s0 = (origin - q.origin).dot(&normal) / q.ray.dot(&normal);
             let l = iso
                 .inverse_transform_point(&Point3::from(q.origin + q.ray * s0))
                 .coords;
-            if last_origin != Some(q.origin) {
-                per_frame.push(Vec::new());
-                last_origin = Some(q.origin);
-            }
-            if let Some(frame) = per_frame.last_mut() {
-                frame.push([l.x, l.y]);
-            }
-        }
+            [l.x, l.y]
+        });
         let extent = ScreenExtent::of_frames(&per_frame);
         let [(x0, x1), (y0, y1)] = extent.union;
         // An operator's corners draw every frame's mask from one quad on the plane, so the
@@ -1146,6 +1163,34 @@ mod tests {
         // Too few frames to tell.
         let e = ScreenExtent::of_frames(&frames[..4]);
         assert_eq!(e.agreed(), None);
+    }
+
+    #[test]
+    fn frames_from_one_sensor_position_stay_apart() {
+        // Three frames from a sensor at rest, then one from elsewhere: four frames' crossings,
+        // the first three apart although their origins are alike.
+        let point = |frame: usize, origin: Vector3<f64>, x: f64| ScreenPoint {
+            frame,
+            origin,
+            ray: Vector3::new(x, 0.0, 1.0).normalize(),
+            distance: 0.6,
+            weight: 1.0,
+            capped: 1.0,
+        };
+        let rest = Vector3::new(0.0, 0.0, -0.6);
+        let moved = Vector3::new(0.1, 0.0, -0.6);
+        let points: Vec<ScreenPoint> = (0..3)
+            .flat_map(|k| [point(k, rest, -0.1), point(k, rest, 0.1)])
+            .chain([point(3, moved, 0.0)])
+            .collect();
+        let per_frame = crossings_per_frame(&points, |q| [q.ray.x, q.origin.x]);
+        assert_eq!(per_frame.len(), 4, "{per_frame:?}");
+        for frame in &per_frame[..3] {
+            assert_eq!(frame.len(), 2);
+            assert!((frame[0][0] - points[0].ray.x).abs() < 1e-12);
+            assert!((frame[1][0] - points[1].ray.x).abs() < 1e-12);
+        }
+        assert_eq!(per_frame[3], vec![[0.0, 0.1]]);
     }
 
     #[test]

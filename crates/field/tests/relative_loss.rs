@@ -9,7 +9,7 @@
 use burn::prelude::*;
 use nalgebra::Vector3;
 use nirf_field::model::{FieldConfig, SurfacePrior};
-use nirf_field::render::{GridPlacement, Sampling, render_shifted};
+use nirf_field::render::{GridPlacement, Sampling};
 use nirf_field::scan::neighbour_magnitudes;
 use nirf_field::training::{TrainConfig, Trainer, TrainingSet};
 use nirf_tof::phasor::phase_from_distance;
@@ -109,16 +109,7 @@ fn trained_gain(set: &TrainingSet, truth: &[(f32, f32)]) -> f64 {
     }
     let field = t.inference_field();
     let device = field.grid.val().device();
-    let out = render_shifted(
-        &field,
-        &t.field_config,
-        &t.grid,
-        &t.sampling,
-        &set.rays,
-        None,
-        None,
-        &device,
-    );
+    let out = t.render_through(&field, &set.rays, None, None, &device);
     let read = |x: Tensor<1>| x.into_data().try_to_vec::<f32>().expect("f32");
     let (p1, p2) = (read(out.p1), read(out.p2));
     let sum: f64 = truth

@@ -10,7 +10,7 @@ use burn::prelude::*;
 use burn::tensor::TensorData;
 use nalgebra::Vector3;
 use nirf_field::model::{FieldConfig, LobeConfig, SurfacePrior};
-use nirf_field::render::{GridPlacement, RayShift, Sampling, render_shifted};
+use nirf_field::render::{GridPlacement, RayShift, Sampling};
 use nirf_field::training::{TrainConfig, Trainer, TrainingSet};
 use nirf_tof::phasor::phase_from_distance;
 
@@ -135,16 +135,7 @@ fn trainer(frames: usize, lobe_refit_every: usize, iterations: usize) -> Trainer
 fn rel_error(t: &Trainer, set: &TrainingSet, min_share: f64) -> f64 {
     let field = t.inference_field();
     let device = field.lobe.val().device();
-    let out = render_shifted(
-        &field,
-        &t.field_config,
-        &t.grid,
-        &t.sampling,
-        &set.rays,
-        None,
-        None,
-        &device,
-    );
+    let out = t.render_through(&field, &set.rays, None, None, &device);
     let read = |x: Tensor<1>| x.into_data().try_to_vec::<f32>().expect("f32");
     let (p1, p2) = (read(out.p1), read(out.p2));
     let amp: Vec<f64> = (0..set.p1.len())
@@ -276,16 +267,7 @@ fn rotation_gradients_through_the_lobe_match_finite_differences() {
             rotation: all.clone().narrow(1, 0, 3),
             translation: all.clone().narrow(1, 3, 3),
         };
-        let out = render_shifted(
-            &field,
-            &t.field_config,
-            &t.grid,
-            &t.sampling,
-            &set.rays,
-            Some(&shift),
-            None,
-            &device,
-        );
+        let out = t.render_through(&field, &set.rays, Some(&shift), None, &device);
         let loss = t.data_loss(
             out.p1,
             out.p2,
