@@ -389,13 +389,20 @@ fn neighbour_offsets(screen: &Screen, config: &DetectConfig) -> (f64, f64) {
 
 /// Where the fine stage reads the plain panel beside screen point `uv`: offsets of `du`
 /// and `dv` (screen coordinates) either way along u and v, less those whose point lies off
-/// the screen. Beyond the panel's edge the field holds the bezel or nothing; a corner
-/// cell of AXON40 behind glass (seed 1006) was confirmed against two such points, a false
-/// camera with 6 of its 11 slots agreeing.
+/// the screen or, along the axis it is moved on, less than half its offset inside the
+/// edge. Beyond the panel's edge the field holds the bezel or nothing, and the screen's
+/// outline places that edge only to a few millimetres: a corner cell of AXON40 behind glass
+/// (seed 1006) was confirmed against two points off the screen, and one of Fold4 (seed 1010)
+/// against a point 0.6 mm inside its edge, each a false camera with 6 of its 11 slots
+/// agreeing.
 pub fn plain_panel_offsets(uv: [f64; 2], du: f64, dv: f64) -> Vec<[f64; 2]> {
+    let inside = |x: f64, margin: f64| (margin..=1.0 - margin).contains(&x);
     [[du, 0.0], [-du, 0.0], [0.0, dv], [0.0, -dv]]
         .into_iter()
-        .filter(|o| (0.0..=1.0).contains(&(uv[0] + o[0])) && (0.0..=1.0).contains(&(uv[1] + o[1])))
+        .filter(|o| {
+            let (u, v) = (uv[0] + o[0], uv[1] + o[1]);
+            inside(u, 0.5 * o[0].abs()) && inside(v, 0.5 * o[1].abs())
+        })
         .collect()
 }
 

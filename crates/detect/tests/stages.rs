@@ -485,4 +485,19 @@ fn the_plain_panel_beside_a_point_is_read_on_the_screen_only() {
         plain_panel_offsets([0.97, 0.05], du, dv),
         vec![[-du, 0.0], [0.0, dv]]
     );
+    // A point on the screen but nearer its edge than half the offset is dropped too: 0.12
+    // less 0.1 is 0.02, under 0.05 from the edge. Along the other axis the point may lie
+    // near the edge (u 0.01, moved along v only).
+    assert_eq!(
+        plain_panel_offsets([0.5, 0.12], du, dv),
+        vec![[du, 0.0], [-du, 0.0], [0.0, dv]]
+    );
+    assert_eq!(
+        plain_panel_offsets([0.01, 0.5], du, dv),
+        vec![[du, 0.0], [0.0, dv], [0.0, -dv]]
+    );
+    assert_eq!(
+        plain_panel_offsets([0.5, 0.92], du, dv),
+        vec![[du, 0.0], [-du, 0.0], [0.0, -dv]]
+    );
 }
