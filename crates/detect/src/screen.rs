@@ -117,9 +117,11 @@ impl Screen {
         distances.sort_by(f64::total_cmp);
         let median_distance_m = distances[distances.len() / 2];
         // The slab's screen is the outline's extent (the slab's box less its margin, or
-        // where the frames seeing it whole agree). The outline was eroded, but it also takes
-        // in the panel's bezel, which is as dark: on the phone presets the two cancel to
-        // within a millimetre.
+        // where the frames seeing it whole agree). The outline takes in the panel's bezel,
+        // which is as dark, but the mask's erosion and the outline's blur take more back:
+        // under exact poses the rectangle lies 1 to 5.5 mm inside the active area on the
+        // phone presets (`the_screen_rectangle_lies_just_inside_the_active_area` in the
+        // field's tests), so a camera nearer the edge than that lies outside the grid.
         let footprint = median_distance_m / spec.intrinsics.fx;
         let m = config.slab.margin_m;
         let rect = slab.screen_rect(m);

@@ -590,3 +590,94 @@ fn a_steel_wall_levels_no_tracked_pose() {
     assert_eq!(report.levelled, 0, "{report:?}");
     assert_eq!(levelled, aligned);
 }
+
+/// The truth's screen as a rectangle in the slab's frame, `[x0, y0, x1, y1]` local metres.
+fn truth_rect(slab: &ScreenSlab, truth: &Truth) -> [f64; 4] {
+    let mut rect = [
+        f64::INFINITY,
+        f64::INFINITY,
+        f64::NEG_INFINITY,
+        f64::NEG_INFINITY,
+    ];
+    for c in &truth.screen.corners_m {
+        let l = slab.to_local(&Vector3::from(*c));
+        rect = [
+            rect[0].min(l.x),
+            rect[1].min(l.y),
+            rect[2].max(l.x),
+            rect[3].max(l.y),
+        ];
+    }
+    rect
+}
+
+/// The median distance from the sensor to the screen's centre over a scan, metres.
+fn median_distance(slab: &ScreenSlab, poses: &[Pose]) -> f64 {
+    let centre = slab.to_world(&Vector3::zeros());
+    let mut d: Vec<f64> = poses
+        .iter()
+        .map(|p| (p.position() - centre).norm())
+        .collect();
+    d.sort_by(f64::total_cmp);
+    d[d.len() / 2]
+}
+
+/// Where the screen's rectangle lies. Under exact poses it lies inside the active area,
+/// never beside it (training takes only rays that meet it), by at most the mask's erosion
+/// and a pixel of the outline's blur, in pixel footprints at the sweep's distance: the dark
+/// outline takes in the bezel, which is as dark as the panel, and erosion and blur take
+/// more than the bezel back (1 to 5.5 mm on the phone presets, 0.5 to 2.6 footprints).
+/// Under tracked poses, whose drift between frames moves the screen in the tracked frame
+/// by millimetres, its size stays within 9 mm of the truth's.
+#[test]
+fn the_screen_rectangle_lies_just_inside_the_active_area() {
+    for (preset, wall, seed) in [
+        (PanelPreset::Axon40, WallMaterial::Paper, 3),
+        (PanelPreset::Fold4, WallMaterial::Paper, 4),
+        (PanelPreset::Axon30, WallMaterial::Paper, 4),
+        (PanelPreset::Mix4, WallMaterial::Paper, 4),
+        (PanelPreset::Axon20, WallMaterial::Cement, 4),
+        (PanelPreset::Axon40, WallMaterial::Paper, 5),
+    ] {
+        let (frames, tracked, truth, spec) = scan(preset, wall, seed);
+        let exact: Vec<Pose> = truth.true_poses.iter().map(|t| t.pose).collect();
+        let config = SlabConfig::default();
+        let slab = ScreenSlab::estimate(&spec, &frames, &exact, &config).expect("a screen");
+        let (found, want) = (slab.screen_rect(config.margin_m), truth_rect(&slab, &truth));
+        let footprint_mm = median_distance(&slab, &exact) / spec.intrinsics.fx * 1e3;
+        // How far each edge lies inside the truth's, millimetres.
+        let inside_mm = [
+            found[0] - want[0],
+            found[1] - want[1],
+            want[2] - found[2],
+            want[3] - found[3],
+        ]
+        .map(|d| d * 1e3);
+        let most_mm = (f64::from(config.erode_px) + 1.0) * footprint_mm;
+        eprintln!(
+            "{preset} on {wall}, seed {seed}, exact poses: edges {inside_mm:.1?} mm inside \
+             (a pixel is {footprint_mm:.2} mm; at most {most_mm:.1} mm allowed)"
+        );
+        for (k, inside) in inside_mm.iter().enumerate() {
+            assert!(
+                (-0.5..most_mm).contains(inside),
+                "{preset} on {wall}, seed {seed}: edge {k} of the screen rectangle {found:?} \
+                 lies {inside:.1} mm inside the truth's {want:?}, not 0 to {most_mm:.1}"
+            );
+        }
+        let slab = ScreenSlab::estimate(&spec, &frames, &tracked, &config).expect("a screen");
+        let found = slab.screen_rect(config.margin_m);
+        let size_mm = [
+            (found[2] - found[0] - truth.screen.width_m) * 1e3,
+            (found[3] - found[1] - truth.screen.height_m) * 1e3,
+        ];
+        eprintln!("{preset} on {wall}, seed {seed}, tracked poses: size off by {size_mm:.1?} mm");
+        for (axis, off) in size_mm.iter().enumerate() {
+            assert!(
+                off.abs() < 9.0,
+                "{preset} on {wall}, seed {seed}: the screen rectangle {found:?} is {off:.1} mm \
+                 off the truth's size along axis {axis}"
+            );
+        }
+    }
+}
