@@ -112,7 +112,102 @@ fn bundle_stem(out: &Path) -> String {
     name.strip_suffix(".tar").unwrap_or(&name).to_string()
 }
 
+/// How far one hidden camera's return stands above the sensor's noise over a scan: what any
+/// detector has to work with. Per frame, the camera's signal is the change its cat-eye
+/// return makes to the phasor (`P1 + i P2`, electrons) at the pixel where that change is
+/// largest, and its ratio to the noise of one phase output there (shot noise of the two
+/// taps it differences, and their read noise) is the frame's signal-to-noise ratio.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct CameraVisibility {
+    /// The camera's index in the truth's list.
+    pub camera: usize,
+    /// Its lens diameter, millimetres.
+    pub lens_mm: f64,
+    /// Its full field of view, degrees.
+    pub fov_deg: f64,
+    /// The highest frame's ratio.
+    pub peak_snr: f64,
+    /// The median frame's ratio.
+    pub median_snr: f64,
+    /// Frames whose ratio reaches 3.
+    pub frames_over_3: usize,
+    /// Frames whose ratio reaches 6.
+    pub frames_over_6: usize,
+}
+
 impl Simulator {
+    /// Each hidden camera's [`CameraVisibility`] over this scan's exact trajectory: every
+    /// frame is rendered once without any camera's return and once with only that camera's.
+    pub fn camera_visibility(&self) -> Vec<CameraVisibility> {
+        let spec = &self.config.sensor;
+        let model = &self.config.sensor_model;
+        let without_cameras = Renderer {
+            phenomena: Phenomena {
+                camera_retro: false,
+                ..self.config.phenomena
+            },
+            ..Renderer::new(&self.scene, spec, model)
+        };
+        let plain: Vec<SignalImage> = self
+            .trajectory
+            .par_iter()
+            .map(|f| without_cameras.render(&f.pose, f.time_s))
+            .collect();
+        let read_var = if model.read_noise {
+            model.read_noise_e * model.read_noise_e
+        } else {
+            0.0
+        };
+        let shot = if model.shot_noise { 1.0 } else { 0.0 };
+        (0..self.scene.cameras.len())
+            .map(|k| {
+                let mut scene = self.scene.clone();
+                scene.cameras = vec![self.scene.cameras[k]];
+                let with_camera = Renderer {
+                    phenomena: Phenomena {
+                        camera_retro: true,
+                        ..self.config.phenomena
+                    },
+                    ..Renderer::new(&scene, spec, model)
+                };
+                let mut snr: Vec<f64> = self
+                    .trajectory
+                    .par_iter()
+                    .zip(&plain)
+                    .map(|(f, b)| {
+                        let a = with_camera.render(&f.pose, f.time_s);
+                        let mut best = (0.0f64, 0.0f64);
+                        for i in 0..a.re.len() {
+                            let change = (a.re[i] - b.re[i]).hypot(a.im[i] - b.im[i]);
+                            if change > best.0 {
+                                // Each tap carries the offset; a phase output is the
+                                // difference of two taps.
+                                let offset = a.return_e[i] / (2.0 * model.modulation_contrast)
+                                    + a.background_e[i];
+                                let var = 2.0 * (shot * offset + read_var);
+                                best = (change, change / var.max(1e-12).sqrt());
+                            }
+                        }
+                        best.1
+                    })
+                    .collect();
+                let over = |t: f64| snr.iter().filter(|r| **r >= t).count();
+                let (frames_over_3, frames_over_6) = (over(3.0), over(6.0));
+                snr.sort_by(f64::total_cmp);
+                let cam = &self.scene.cameras[k];
+                CameraVisibility {
+                    camera: k,
+                    lens_mm: cam.lens_diameter_m * 1e3,
+                    fov_deg: cam.fov_deg,
+                    peak_snr: snr.last().copied().unwrap_or(0.0),
+                    median_snr: snr.get(snr.len() / 2).copied().unwrap_or(0.0),
+                    frames_over_3,
+                    frames_over_6,
+                }
+            })
+            .collect()
+    }
+
     /// Builds the scene and the trajectory of `config`.
     pub fn new(config: SimulationConfig) -> Self {
         let scene = Scene::build(&config.scene, config.seed);

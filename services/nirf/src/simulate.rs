@@ -81,6 +81,12 @@ pub struct SimulateArgs {
     /// Two-exposure HDR (long and 0.3x short), as the Nimbus in automatic mode.
     #[arg(long)]
     hdr: bool,
+    /// Also measure how far each hidden camera's return stands above the sensor's noise
+    /// over the sweep (its highest and median per-frame signal-to-noise ratio and the
+    /// frames where it reaches 3 and 6): what any detector has to work with. Renders every
+    /// frame once more per camera.
+    #[arg(long)]
+    visibility: bool,
     /// Print the report as JSON on stdout.
     #[arg(long)]
     json: bool,
@@ -240,8 +246,24 @@ pub fn run(args: SimulateArgs) -> anyhow::Result<()> {
         cameras = sim.scene().cameras.len(),
         "scan simulated"
     );
+    let visibility = args.visibility.then(|| sim.camera_visibility());
+    for v in visibility.iter().flatten() {
+        tracing::info!(
+            camera = v.camera,
+            lens_mm = v.lens_mm,
+            peak_snr = v.peak_snr,
+            median_snr = v.median_snr,
+            frames_over_3 = v.frames_over_3,
+            frames_over_6 = v.frames_over_6,
+            "camera visibility"
+        );
+    }
     if args.json {
-        println!("{}", serde_json::to_string_pretty(&report)?);
+        let mut out = serde_json::to_value(&report)?;
+        if let (Some(v), Some(map)) = (&visibility, out.as_object_mut()) {
+            map.insert("camera_visibility".into(), serde_json::to_value(v)?);
+        }
+        println!("{}", serde_json::to_string_pretty(&out)?);
     } else {
         println!(
             "wrote {} frames to {} ({:.1} MB) and truth to {} in {:.2} s; {:.2}% of pixels saturated",
@@ -252,6 +274,20 @@ pub fn run(args: SimulateArgs) -> anyhow::Result<()> {
             report.seconds,
             100.0 * report.saturated_share
         );
+        for v in visibility.iter().flatten() {
+            println!(
+                "camera {} ({:.1} mm lens, {:.0} degrees): signal-to-noise peak {:.2}, median \
+                 {:.2}; at least 3 in {} frames, 6 in {} frames of {}",
+                v.camera,
+                v.lens_mm,
+                v.fov_deg,
+                v.peak_snr,
+                v.median_snr,
+                v.frames_over_3,
+                v.frames_over_6,
+                report.frames
+            );
+        }
     }
     Ok(())
 }

@@ -481,3 +481,42 @@ fn migrate_creates_the_schema_once_and_refuses_bad_urls() {
     );
     assert!(!t.contains("hunter2"), "the password is printed: {t}");
 }
+
+/// `nirf simulate --visibility` reports each camera's signal-to-noise over the sweep: a
+/// large lens behind a phone stands out, and a scan without a camera reports none.
+#[test]
+fn simulate_reports_how_far_each_camera_stands_above_the_noise() {
+    let dir = tempfile::tempdir().expect("tmp");
+    let run = |name: &str, extra: &[&str]| -> serde_json::Value {
+        let scan = dir.path().join(name);
+        let mut args = vec![
+            "simulate",
+            "--seed",
+            "7",
+            "--frames",
+            "24",
+            "--no-noise-free",
+            "--visibility",
+            "--json",
+            "--out",
+            scan.to_str().expect("utf-8"),
+        ];
+        args.extend_from_slice(extra);
+        let out = nirf(&args);
+        assert!(out.status.success(), "{}", text(&out));
+        serde_json::from_slice(&out.stdout).expect("JSON report")
+    };
+    let report = run("big", &["--camera", "0.3,0.4,3,120"]);
+    let cameras = report["camera_visibility"].as_array().expect("a list");
+    assert_eq!(cameras.len(), 1, "{report}");
+    let peak = cameras[0]["peak_snr"].as_f64().expect("number");
+    let over_6 = cameras[0]["frames_over_6"].as_u64().expect("count");
+    assert!(peak > 6.0 && over_6 >= 1, "{report}");
+    assert!((cameras[0]["lens_mm"].as_f64().expect("number") - 3.0).abs() < 1e-9);
+    let report = run("none", &["--cameras", "0"]);
+    assert_eq!(
+        report["camera_visibility"],
+        serde_json::json!([]),
+        "{report}"
+    );
+}
