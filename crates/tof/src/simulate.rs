@@ -137,21 +137,28 @@ pub struct CameraVisibility {
 
 impl Simulator {
     /// Each hidden camera's [`CameraVisibility`] over this scan's exact trajectory: every
-    /// frame is rendered once without any camera's return and once with only that camera's.
+    /// frame is rendered once without any camera and once with each camera alone.
     pub fn camera_visibility(&self) -> Vec<CameraVisibility> {
         let spec = &self.config.sensor;
         let model = &self.config.sensor_model;
-        let without_cameras = Renderer {
+        let renderer = |scene| Renderer {
             phenomena: Phenomena {
-                camera_retro: false,
+                camera_retro: true,
                 ..self.config.phenomena
             },
-            ..Renderer::new(&self.scene, spec, model)
+            ..Renderer::new(scene, spec, model)
         };
-        let plain: Vec<SignalImage> = self
-            .trajectory
-            .par_iter()
-            .map(|f| without_cameras.render(&f.pose, f.time_s))
+        let mut without_cameras = self.scene.clone();
+        without_cameras.cameras.clear();
+        let one_camera: Vec<Scene> = self
+            .scene
+            .cameras
+            .iter()
+            .map(|cam| {
+                let mut scene = self.scene.clone();
+                scene.cameras = vec![*cam];
+                scene
+            })
             .collect();
         let read_var = if model.read_noise {
             model.read_noise_e * model.read_noise_e
@@ -159,23 +166,16 @@ impl Simulator {
             0.0
         };
         let shot = if model.shot_noise { 1.0 } else { 0.0 };
-        (0..self.scene.cameras.len())
-            .map(|k| {
-                let mut scene = self.scene.clone();
-                scene.cameras = vec![self.scene.cameras[k]];
-                let with_camera = Renderer {
-                    phenomena: Phenomena {
-                        camera_retro: true,
-                        ..self.config.phenomena
-                    },
-                    ..Renderer::new(&scene, spec, model)
-                };
-                let mut snr: Vec<f64> = self
-                    .trajectory
-                    .par_iter()
-                    .zip(&plain)
-                    .map(|(f, b)| {
-                        let a = with_camera.render(&f.pose, f.time_s);
+        // Per frame, each camera's ratio: `[frames][cameras]`.
+        let per_frame: Vec<Vec<f64>> = self
+            .trajectory
+            .par_iter()
+            .map(|f| {
+                let b = renderer(&without_cameras).render(&f.pose, f.time_s);
+                one_camera
+                    .iter()
+                    .map(|scene| {
+                        let a = renderer(scene).render(&f.pose, f.time_s);
                         let mut best = (0.0f64, 0.0f64);
                         for i in 0..a.re.len() {
                             let change = (a.re[i] - b.re[i]).hypot(a.im[i] - b.im[i]);
@@ -190,11 +190,18 @@ impl Simulator {
                         }
                         best.1
                     })
-                    .collect();
+                    .collect()
+            })
+            .collect();
+        self.scene
+            .cameras
+            .iter()
+            .enumerate()
+            .map(|(k, cam)| {
+                let mut snr: Vec<f64> = per_frame.iter().map(|f| f[k]).collect();
                 let over = |t: f64| snr.iter().filter(|r| **r >= t).count();
                 let (frames_over_3, frames_over_6) = (over(3.0), over(6.0));
                 snr.sort_by(f64::total_cmp);
-                let cam = &self.scene.cameras[k];
                 CameraVisibility {
                     camera: k,
                     lens_mm: cam.lens_diameter_m * 1e3,
