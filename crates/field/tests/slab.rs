@@ -662,7 +662,7 @@ fn the_screen_rectangle_lies_just_inside_the_active_area() {
             assert!(
                 (-0.5..most_mm).contains(inside),
                 "{preset} on {wall}, seed {seed}: edge {k} of the screen rectangle {found:?} \
-                 lies {inside:.1} mm inside the truth's {want:?}, not 0 to {most_mm:.1}"
+                 lies {inside:.1} mm inside the truth's {want:?}, not -0.5 to {most_mm:.1}"
             );
         }
         let slab = ScreenSlab::estimate(&spec, &frames, &tracked, &config).expect("a screen");

@@ -84,7 +84,7 @@ pub struct SimulateArgs {
     /// Also measure how far each hidden camera's return stands above the sensor's noise
     /// over the sweep (its highest and median per-frame signal-to-noise ratio and the
     /// frames where it reaches 3 and 6): what any detector has to work with. Renders every
-    /// frame once more per camera.
+    /// frame again without any camera and once with each camera alone.
     #[arg(long)]
     visibility: bool,
     /// Print the report as JSON on stdout.
