@@ -125,6 +125,8 @@ pub struct CameraVisibility {
     pub lens_mm: f64,
     /// Its full field of view, degrees.
     pub fov_deg: f64,
+    /// Its cat-eye gain ([`crate::scene::HiddenCamera::retro_gain`]).
+    pub retro_gain: f64,
     /// The highest frame's ratio.
     pub peak_snr: f64,
     /// The median frame's ratio.
@@ -206,6 +208,7 @@ impl Simulator {
                     camera: k,
                     lens_mm: cam.lens_diameter_m * 1e3,
                     fov_deg: cam.fov_deg,
+                    retro_gain: cam.retro_gain,
                     peak_snr: snr.last().copied().unwrap_or(0.0),
                     median_snr: snr.get(snr.len() / 2).copied().unwrap_or(0.0),
                     frames_over_3,

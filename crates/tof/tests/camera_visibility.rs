@@ -1,7 +1,9 @@
 //! How far a hidden camera stands above the noise over a simulated scan
 //! ([`Simulator::camera_visibility`]).
 
-use nirf_tof::scene::{CameraPlacement, PanelPreset, SceneConfig};
+use nirf_tof::scene::{
+    CAT_EYE_GAIN_MAX, CAT_EYE_GAIN_MIN, CameraPlacement, PanelPreset, SceneConfig,
+};
 use nirf_tof::simulate::{SimulationConfig, Simulator};
 
 fn scan(preset: PanelPreset, lens_mm: f64, fov_deg: f64, seed: u64) -> Simulator {
@@ -45,14 +47,18 @@ fn a_phone_camera_stands_above_the_noise_and_a_smaller_lens_less() {
     assert!((2.5..10.0).contains(&ratio), "{ratio}: {big:?} {small:?}");
 }
 
-/// A 1 mm lens behind the 65-inch TV, swept from metres, returns less than the noise of one
-/// phase output in every frame: no detector of single frames can see it there.
+/// A 1 mm lens behind the 65-inch TV, swept from 2 m, never reaches 6 times the noise of one
+/// phase output (the coarse stage's blob threshold), with a cat-eye gain in the upper half
+/// of the range: a single frame's detector cannot see it there.
 #[test]
 fn a_one_millimetre_lens_behind_the_tv_stays_under_the_noise() {
     let v = scan(PanelPreset::Tv65, 1.0, 78.0, 7).camera_visibility();
     assert_eq!(v.len(), 1);
-    assert!(v[0].peak_snr < 1.0, "{:?}", v[0]);
-    assert_eq!(v[0].frames_over_3, 0, "{:?}", v[0]);
+    eprintln!("1 mm behind the TV: {:?}", v[0]);
+    let mid = (CAT_EYE_GAIN_MIN * CAT_EYE_GAIN_MAX).sqrt();
+    assert!(v[0].retro_gain > mid, "{:?}", v[0]);
+    assert!(v[0].peak_snr < 6.0, "{:?}", v[0]);
+    assert_eq!(v[0].frames_over_6, 0, "{:?}", v[0]);
     // A 10 mm lens there does stand out.
     let v = scan(PanelPreset::Tv65, 10.0, 140.0, 7).camera_visibility();
     eprintln!("10 mm behind the TV: {:?}", v[0]);

@@ -6,7 +6,8 @@ use nirf_tof::phasor::{PhaseOutputs, Taps4, phase_from_distance};
 use nirf_tof::pose::Pose;
 use nirf_tof::render::{Phenomena, Renderer};
 use nirf_tof::scene::{
-    CameraPlacement, Content, PanelPreset, Protector, Scene, SceneConfig, WallMaterial,
+    CAT_EYE_GAIN_MAX, CAT_EYE_GAIN_MIN, CameraPlacement, Content, PanelPreset, Protector, Scene,
+    SceneConfig, WallMaterial, cat_eye_gain,
 };
 use nirf_tof::seeded_rng::SeededRng;
 use nirf_tof::sensor::{Hdr, SignalImage};
@@ -133,41 +134,69 @@ fn the_highlight_moves_with_the_sensor_while_the_camera_stays_put() {
     }
 }
 
+/// Masking (paper, section 3.2), at both ends of the cat-eye gain's range: head-on, every
+/// pixel the camera lights is one the highlight alone already saturates, so the camera only
+/// adds to a clipped reading (and the weakest cat eye is a small share of the highlight's
+/// light there); 20 degrees off the normal, in a side lobe, the camera outshines everything
+/// else at its pixel.
 #[test]
 fn the_camera_is_masked_in_the_specular_cone_and_visible_in_the_side_lobes() {
-    let scene = scene_with_camera(PanelPreset::Axon40, [0.5, 0.5], 3.0, 78.0);
-    let target = scene.camera_position(&scene.cameras[0]);
-    let ratio = |azimuth: f64| {
-        let pose = pose_around(Vector3::new(target.x, target.y, 0.0), 0.6, azimuth);
-        let rest = render(
-            &scene,
-            Phenomena {
-                camera_retro: false,
-                ..Phenomena::default()
-            },
-            &pose,
-        );
-        let cam = render(
-            &scene,
-            Phenomena {
-                camera_retro: true,
-                ..nothing()
-            },
-            &pose,
-        );
+    let spec = SensorSpec::nimbus_3d();
+    let model = SensorModel::default();
+    let full = f64::from(spec.full_scale_counts());
+    for gain in [CAT_EYE_GAIN_MIN, CAT_EYE_GAIN_MAX] {
+        let mut scene = scene_with_camera(PanelPreset::Axon40, [0.5, 0.5], 3.0, 78.0);
+        scene.cameras[0].retro_gain = gain;
+        let target = scene.camera_position(&scene.cameras[0]);
+        let look = |azimuth: f64| {
+            let pose = pose_around(Vector3::new(target.x, target.y, 0.0), 0.6, azimuth);
+            let rest = render(
+                &scene,
+                Phenomena {
+                    camera_retro: false,
+                    ..Phenomena::default()
+                },
+                &pose,
+            );
+            let cam = render(
+                &scene,
+                Phenomena {
+                    camera_retro: true,
+                    ..nothing()
+                },
+                &pose,
+            );
+            (rest, cam)
+        };
+        let (rest, cam) = look(0.0);
         let idx = argmax(&cam);
-        amplitude(&cam, idx) / amplitude(&rest, idx)
-    };
-    let head_on = ratio(0.0);
-    let side = ratio(20.0);
-    assert!(
-        head_on < 0.1,
-        "head-on the highlight must swamp the camera: ratio {head_on}"
-    );
-    assert!(
-        side > 1.5,
-        "in the side lobe the camera must stand out: ratio {side}"
-    );
+        let peak = amplitude(&cam, idx);
+        let lit: Vec<usize> = (0..cam.re.len())
+            .filter(|&i| amplitude(&cam, i) > 0.05 * peak)
+            .collect();
+        assert!(!lit.is_empty());
+        for &i in &lit {
+            let taps = model.pixel_taps(&rest, i, &spec, None);
+            assert!(
+                taps.is_saturated(full),
+                "gain {gain}: head-on the highlight alone must clip pixel {i}, which the camera lights: {taps:?}"
+            );
+        }
+        let head_on = peak / amplitude(&rest, idx);
+        if gain == CAT_EYE_GAIN_MIN {
+            assert!(
+                head_on < 0.1,
+                "head-on the highlight must swamp the weakest camera: ratio {head_on}"
+            );
+        }
+        let (rest, cam) = look(20.0);
+        let idx = argmax(&cam);
+        let side = amplitude(&cam, idx) / amplitude(&rest, idx);
+        assert!(
+            side > 1.5,
+            "gain {gain}: in the side lobe the camera must stand out: ratio {side}"
+        );
+    }
 }
 
 #[test]
@@ -705,4 +734,43 @@ fn walls_differ_by_material_and_glass_mixes_two_depths() {
             "{wall} returns like paper"
         );
     }
+}
+
+/// The cat eye returns far more than a white diffuse disc of its size: the gain is
+/// log-uniform over its range, so its median over many scenes is the range's geometric mean,
+/// and every camera of every scene draws one inside the range.
+#[test]
+fn cat_eye_gains_are_log_uniform_and_much_stronger_than_a_diffuse_disc() {
+    assert!((cat_eye_gain(0.0) - CAT_EYE_GAIN_MIN).abs() < 1e-9);
+    assert!((cat_eye_gain(1.0) - CAT_EYE_GAIN_MAX).abs() < 1e-9);
+    let mid = (CAT_EYE_GAIN_MIN * CAT_EYE_GAIN_MAX).sqrt();
+    assert!((cat_eye_gain(0.5) - mid).abs() < 1e-9);
+    let mut gains: Vec<f64> = (0..400u64)
+        .flat_map(|seed| {
+            Scene::build(
+                &SceneConfig {
+                    cameras: 2,
+                    ..SceneConfig::default()
+                },
+                seed,
+            )
+            .cameras
+            .into_iter()
+            .map(|c| c.retro_gain)
+        })
+        .collect();
+    assert_eq!(gains.len(), 800);
+    assert!(
+        gains
+            .iter()
+            .all(|g| (CAT_EYE_GAIN_MIN..=CAT_EYE_GAIN_MAX).contains(g))
+    );
+    gains.sort_by(f64::total_cmp);
+    // Even the weakest cat eye returns several times what a white diffuse disc does.
+    assert!(gains[0] >= 5.0, "weakest gain {}", gains[0]);
+    let median = gains[gains.len() / 2];
+    assert!(
+        (median / mid).ln().abs() < 0.2,
+        "median gain {median}, expected about {mid}"
+    );
 }

@@ -106,10 +106,34 @@ pub struct HiddenCamera {
     /// Optical axis, unit vector pointing out of the screen (about `-z`).
     pub axis: [f64; 3],
     /// Effective cat-eye gain of lens and chip (IR-cut filter and chip reflectivity
-    /// included), relative to a white Lambertian disc of the lens's size: about 1 to 3.
+    /// included), relative to a white Lambertian disc of the lens's size seen head-on:
+    /// 5 to 180 (see [`cat_eye_gain`]).
     pub retro_gain: f64,
     /// The translucent region in front of it.
     pub region: usize,
+}
+
+/// The smallest cat-eye gain [`cat_eye_gain`] draws.
+pub const CAT_EYE_GAIN_MIN: f64 = 5.0;
+/// The largest cat-eye gain [`cat_eye_gain`] draws.
+pub const CAT_EYE_GAIN_MAX: f64 = 180.0;
+
+/// The cat-eye gain of a hidden camera for a uniform draw `u` in `[0, 1)`: log-uniform
+/// between [`CAT_EYE_GAIN_MIN`] and [`CAT_EYE_GAIN_MAX`].
+///
+/// A lens focuses the sensor's light onto the chip and its IR-cut filter, which send a share
+/// `rho` of it back through the lens into a narrow cone about the incoming direction, of
+/// solid angle `Omega`. A white Lambertian disc of the same area spreads its return over
+/// `pi` steradians (cosine-weighted), so the cat eye returns `rho * pi / Omega` times as much
+/// towards the sensor. With `rho` from 0.1 (a bare chip) to 0.5 (an IR-cut filter at the
+/// sensor's 850 to 940 nm) and a cone half-angle from 8 down to 3 degrees (defocus of a
+/// source at tens of centimetres, aberrations, the few centimetres between the sensor's
+/// emitter and its lens), the gain `rho / theta^2` runs from about 5 to about 180: much stronger than a
+/// diffuse return of the same area, as LAPD's detector and the paper's masking observation
+/// both rely on. One draw, so a scene's other draws are those of the same seed before.
+pub fn cat_eye_gain(u: f64) -> f64 {
+    let (lo, hi) = (CAT_EYE_GAIN_MIN.ln(), CAT_EYE_GAIN_MAX.ln());
+    (lo + u.clamp(0.0, 1.0) * (hi - lo)).exp()
 }
 
 /// Everything a frame is rendered from, besides the sensor and its pose.
@@ -238,7 +262,7 @@ impl Scene {
                     fov_deg: fov,
                     depth_m: depth_mm / 1000.0,
                     axis: [axis.x, axis.y, axis.z],
-                    retro_gain: rng.range(1.2, 3.0),
+                    retro_gain: cat_eye_gain(rng.uniform()),
                     region: regions.len() - 1,
                 });
             }
