@@ -134,6 +134,29 @@ fn the_highlight_moves_with_the_sensor_while_the_camera_stays_put() {
     }
 }
 
+/// From `pose`: everything but the camera's return, and the camera's return alone (through
+/// the protector too when `protector`).
+fn rest_and_camera(scene: &Scene, pose: &Pose, protector: bool) -> (SignalImage, SignalImage) {
+    let rest = render(
+        scene,
+        Phenomena {
+            camera_retro: false,
+            ..Phenomena::default()
+        },
+        pose,
+    );
+    let cam = render(
+        scene,
+        Phenomena {
+            camera_retro: true,
+            protector,
+            ..nothing()
+        },
+        pose,
+    );
+    (rest, cam)
+}
+
 /// Masking (paper, section 3.2), at both ends of the cat-eye gain's range: head-on, every
 /// pixel the camera lights is one the highlight alone already saturates, so the camera only
 /// adds to a clipped reading (and the weakest cat eye is a small share of the highlight's
@@ -150,23 +173,7 @@ fn the_camera_is_masked_in_the_specular_cone_and_visible_in_the_side_lobes() {
         let target = scene.camera_position(&scene.cameras[0]);
         let look = |azimuth: f64| {
             let pose = pose_around(Vector3::new(target.x, target.y, 0.0), 0.6, azimuth);
-            let rest = render(
-                &scene,
-                Phenomena {
-                    camera_retro: false,
-                    ..Phenomena::default()
-                },
-                &pose,
-            );
-            let cam = render(
-                &scene,
-                Phenomena {
-                    camera_retro: true,
-                    ..nothing()
-                },
-                &pose,
-            );
-            (rest, cam)
+            rest_and_camera(&scene, &pose, false)
         };
         let (rest, cam) = look(0.0);
         let idx = argmax(&cam);
@@ -435,23 +442,7 @@ fn a_privacy_film_shrinks_the_visible_region() {
             .map(|k| 2.0 * f64::from(k))
             .filter(|&az| {
                 let pose = pose_around(Vector3::new(c.x, c.y, 0.0), 0.6, az);
-                let rest = render(
-                    &scene,
-                    Phenomena {
-                        camera_retro: false,
-                        ..Phenomena::default()
-                    },
-                    &pose,
-                );
-                let cam = render(
-                    &scene,
-                    Phenomena {
-                        camera_retro: true,
-                        protector: true,
-                        ..nothing()
-                    },
-                    &pose,
-                );
+                let (rest, cam) = rest_and_camera(&scene, &pose, true);
                 let idx = argmax(&cam);
                 amplitude(&cam, idx) > 0.5 * amplitude(&rest, idx) && amplitude(&cam, idx) > 200.0
             })
