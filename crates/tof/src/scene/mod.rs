@@ -122,15 +122,16 @@ pub const CAT_EYE_GAIN_MAX: f64 = 180.0;
 /// between [`CAT_EYE_GAIN_MIN`] and [`CAT_EYE_GAIN_MAX`].
 ///
 /// A lens focuses the sensor's light onto the chip and its IR-cut filter, which send a share
-/// `rho` of it back through the lens into a narrow cone about the incoming direction, of
-/// solid angle `Omega`. A white Lambertian disc of the same area spreads its return over
-/// `pi` steradians (cosine-weighted), so the cat eye returns `rho * pi / Omega` times as much
-/// towards the sensor. With `rho` from 0.1 (a bare chip) to 0.5 (an IR-cut filter at the
-/// sensor's 850 to 940 nm) and a cone half-angle from 8 down to 3 degrees (defocus of a
-/// source at tens of centimetres, aberrations, the few centimetres between the sensor's
-/// emitter and its lens), the gain `rho / theta^2` runs from about 5 to about 180: much stronger than a
-/// diffuse return of the same area, as LAPD's detector and the paper's masking observation
-/// both rely on. One draw, so a scene's other draws are those of the same seed before.
+/// `rho` of it back through the lens into a narrow cone of half-angle `theta` about the
+/// incoming direction (solid angle `pi theta^2`). A white Lambertian disc of the same area
+/// spreads its return over `pi` steradians (cosine-weighted), so the cat eye returns
+/// `rho / theta^2` times as much towards the sensor. With `rho` from 0.1 (a bare chip) to
+/// 0.5 (an IR-cut filter at the sensor's 850 to 940 nm) and `theta` from 8 down to 3
+/// degrees (defocus of a source at tens of centimetres, aberrations, the few centimetres
+/// between the sensor's emitter and its lens), that runs from about 5 to about 180: much
+/// stronger than a diffuse return of the same area, as LAPD's detector and the paper's
+/// masking observation both rely on. One draw, so a scene's other draws are those of the
+/// same seed before.
 pub fn cat_eye_gain(u: f64) -> f64 {
     let (lo, hi) = (CAT_EYE_GAIN_MIN.ln(), CAT_EYE_GAIN_MAX.ln());
     (lo + u.clamp(0.0, 1.0) * (hi - lo)).exp()
