@@ -14,6 +14,7 @@ use nirf_tof::truth::{DetectedCamera, Detections, Votes};
 use nirf_tof::{PhaseFrame, Pose, SensorSpec};
 use serde::{Deserialize, Serialize};
 
+use crate::baseline::BaselineConfig;
 use crate::coarse::{CoarseConfig, CoarseResult, SuspiciousCell, View, coarse_stage};
 use crate::error::{DetectError, Result};
 use crate::fine::{PatternConfig, PatternVerdict, shows_camera, test_profile};
@@ -76,6 +77,8 @@ pub struct DetectConfig {
     pub pattern: PatternConfig,
     /// Which stages run.
     pub stages: Stages,
+    /// LAPD's combined filter, the baseline (`--method combined-filter`).
+    pub baseline: BaselineConfig,
 
     /// The fine stage traces from the slot's pose and from poses moved this far along the
     /// sensor's x and y axes, metres (the paper's "several poses around each time").
@@ -119,6 +122,7 @@ impl Default for DetectConfig {
             coarse: CoarseConfig::default(),
             pattern: PatternConfig::default(),
             stages: Stages::default(),
+            baseline: BaselineConfig::default(),
             pose_offset_m: 0.005,
             neighbour_offset_cells: 0.5,
             aim_search_m: 0.003,

@@ -7,6 +7,7 @@ use nirf_tof::scene::{
 };
 use serde::{Deserialize, Serialize};
 
+use crate::baseline::{FateCounts, PointTrace};
 use crate::detector::{CellVerdict, Stages};
 use crate::error::{DetectError, Result};
 use crate::grid::Cell;
@@ -345,14 +346,8 @@ pub struct ContrastMargin {
 /// The contrast margins per row, in the order rows first appear, from each scan's
 /// `(group, row, labelled fine-stage cells)`. Cells whose rays gave no contrast are left out.
 pub fn contrast_margins(scans: &[(Group, String, Vec<FineCellRecord>)]) -> Vec<ContrastMargin> {
-    let mut keys: Vec<(Group, String)> = Vec::new();
-    for (group, condition, _) in scans {
-        let k = (*group, condition.clone());
-        if !keys.contains(&k) {
-            keys.push(k);
-        }
-    }
-    keys.into_iter()
+    rows_in_order(scans)
+        .into_iter()
         .map(|(group, condition)| {
             let (mut on, mut off): (Vec<f64>, Vec<f64>) = (Vec::new(), Vec::new());
             for (_, _, cells) in scans
@@ -381,6 +376,114 @@ pub fn contrast_margins(scans: &[(Group, String, Vec<FineCellRecord>)]) -> Vec<C
             }
         })
         .collect()
+}
+
+/// The distinct `(group, row)` of per-scan records, in the order they first appear.
+fn rows_in_order<T>(scans: &[(Group, String, T)]) -> Vec<(Group, String)> {
+    let mut keys: Vec<(Group, String)> = Vec::new();
+    for (group, condition, _) in scans {
+        let k = (*group, condition.clone());
+        if !keys.contains(&k) {
+            keys.push(k);
+        }
+    }
+    keys
+}
+
+/// Where the combined filter lost one row's true cameras: each scan's
+/// [`PointTrace`]s of its cameras, summed.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct BaselineLosses {
+    /// Its group.
+    pub group: Group,
+    /// Its row.
+    pub condition: String,
+    /// True cameras traced.
+    pub cameras: u32,
+    /// Frames that had one of them in view, summed over them.
+    pub in_view: u64,
+    /// How those frames ended in the per-frame filters.
+    pub fates: FateCounts,
+    /// The median over the cameras of their blobs' median distance minus the local depth,
+    /// metres: how far behind the surface the filter measures a lens.
+    pub surface_offset_m: Option<f64>,
+    /// Cameras that ended in an anchor, scored or not.
+    pub anchored: u32,
+    /// The median score of those anchors.
+    pub anchor_score: Option<f64>,
+}
+
+/// The combined filter's losses per row, in the order rows first appear, from each scan's
+/// `(group, row, traces of its true cameras)`.
+pub fn baseline_losses(scans: &[(Group, String, Vec<PointTrace>)]) -> Vec<BaselineLosses> {
+    rows_in_order(scans)
+        .into_iter()
+        .map(|(group, condition)| {
+            let traces: Vec<&PointTrace> = scans
+                .iter()
+                .filter(|(g, c, _)| *g == group && *c == condition)
+                .flat_map(|(_, _, t)| t)
+                .collect();
+            let mut fates = FateCounts::default();
+            for t in &traces {
+                fates += t.fates;
+            }
+            let sorted = |mut v: Vec<f64>| {
+                v.sort_by(f64::total_cmp);
+                median_of_sorted(&v)
+            };
+            let anchors: Vec<f64> = traces
+                .iter()
+                .filter_map(|t| t.anchor.as_ref().map(|a| a.score))
+                .collect();
+            BaselineLosses {
+                group,
+                condition,
+                cameras: traces.len() as u32,
+                in_view: traces.iter().map(|t| t.in_view as u64).sum(),
+                fates,
+                surface_offset_m: sorted(
+                    traces.iter().filter_map(|t| t.surface_offset_m).collect(),
+                ),
+                anchored: anchors.len() as u32,
+                anchor_score: sorted(anchors),
+            }
+        })
+        .collect()
+}
+
+/// The Markdown table of [`baseline_losses`].
+pub fn losses_markdown(losses: &[BaselineLosses]) -> String {
+    let num =
+        |x: Option<f64>, scale: f64| x.map_or("-".to_string(), |v| format!("{:.1}", v * scale));
+    let mut out = String::from(
+        "Where the combined filter lost the true cameras: of the frames that had one in view, \
+         how many had no bright blob at its pixel (dim), or a blob that a filter stopped, or \
+         one it kept; then how many cameras ended in an anchor, and their median score:\n\n\
+         | group | condition | cameras | frames in view | dim | too large | not square | out of range | no depth | off surface | offset (mm) | kept | anchored | anchor score |\n\
+         | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |\n",
+    );
+    for l in losses {
+        let f = &l.fates;
+        out.push_str(&format!(
+            "| {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} |\n",
+            l.group.name(),
+            l.condition,
+            l.cameras,
+            l.in_view,
+            f.dim,
+            f.too_large,
+            f.not_square,
+            f.out_of_range,
+            f.no_depth,
+            f.off_surface,
+            num(l.surface_offset_m, 1000.0),
+            f.kept,
+            l.anchored,
+            num(l.anchor_score, 1.0),
+        ));
+    }
+    out
 }
 
 /// The median of sorted values (the mean of the middle two for an even count).

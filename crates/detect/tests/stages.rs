@@ -5,7 +5,9 @@
 
 use nalgebra::Vector3;
 use nirf_detect::DetectConfig;
-use nirf_detect::baseline::{BaselineConfig, frame_candidates};
+use nirf_detect::baseline::{
+    BaselineConfig, Candidate, combined_filter, frame_candidates, score_anchors, trace_point,
+};
 use nirf_detect::coarse::{CoarseConfig, View, coarse_stage};
 use nirf_detect::detector::{Stages, aim_offsets, best_aim, plain_panel_offsets};
 use nirf_detect::grid::ReflectionGrid;
@@ -336,6 +338,180 @@ fn the_combined_filter_keeps_small_square_blobs_at_the_local_depth_only() {
         p2: 100.0 * phase_from_distance(0.5, spec.modulation_hz).sin(),
     };
     assert!((po.distance_m(spec.modulation_hz) - 0.5).abs() < 1e-9);
+}
+
+#[test]
+fn the_trace_of_a_point_says_which_filter_stopped_it_in_each_frame() {
+    let spec = small_spec();
+    let config = BaselineConfig::default();
+    // The point a 2 x 2 blob at pixels 10..=11 sees at 0.5 m from the origin.
+    let ray = spec.intrinsics.ray_camera(10.5, 10.5);
+    let dir = Vector3::new(ray[0], ray[1], ray[2]).normalize() * 0.5;
+    let point = [dir.x, dir.y, dir.z];
+    let frames = vec![
+        // Kept: small, square, at the surface's depth.
+        small_frame(&spec, &[(10, 10, 2, 2, 4000.0, 0.5)]),
+        // Too large: 3 x 3.
+        small_frame(&spec, &[(10, 10, 3, 3, 4000.0, 0.5)]),
+        // Off the surface: 5 and 6 cm behind it.
+        small_frame(&spec, &[(10, 10, 2, 2, 4000.0, 0.55)]),
+        small_frame(&spec, &[(10, 10, 2, 2, 4000.0, 0.56)]),
+        // Dim: the frame's brightest spot is elsewhere, 40 times the point's pixel (30 cm
+        // behind the surface, so that it joins no anchor).
+        small_frame(&spec, &[(30, 20, 2, 2, 4000.0, 0.8)]),
+        // Out of view: the sensor has passed the point.
+        small_frame(&spec, &[(10, 10, 2, 2, 4000.0, 0.5)]),
+    ];
+    let mut poses = vec![Pose::at([0.0, 0.0, 0.0]); 5];
+    poses.push(Pose::at([0.0, 0.0, 1.0]));
+    let run = combined_filter(&frames, &poses, &spec, &config);
+    let trace = trace_point(point, &frames, &poses, &spec, &config, &run);
+    assert_eq!(trace.in_view, 5);
+    let f = trace.fates;
+    assert_eq!(
+        (f.kept, f.too_large, f.off_surface, f.dim),
+        (1, 1, 2, 1),
+        "{f:?}"
+    );
+    assert_eq!((f.not_square, f.out_of_range, f.no_depth), (0, 0, 0));
+    assert_eq!(trace.too_large_area, Some(9.0));
+    let dim = trace.dim_brightness.expect("a dim frame");
+    assert!((dim - 100.0 / 2000.0).abs() < 1e-6, "{dim}");
+    // The depth test's offsets are 0, 5 and 6 cm: the median is 5 cm.
+    let offset = trace.surface_offset_m.expect("offsets");
+    assert!((offset - 0.05).abs() < 1e-3, "{offset}");
+    // The three blobs measured 0, 5 and 6 cm beyond the point (the too-large one was
+    // stopped before it was measured).
+    let range = trace.range_error_m.expect("range");
+    assert!((range - 0.05).abs() < 1e-3, "{range}");
+    // The one kept blob in view became an anchor at the point, seen once: under the score
+    // cut.
+    let anchor = trace.anchor.expect("an anchor at the point");
+    assert_eq!(anchor.sightings, 1);
+    assert!(run.anchors.is_empty() && run.rejected.contains(&anchor));
+    // A point nowhere near any anchor has none.
+    let elsewhere = trace_point([0.3, 0.2, 0.5], &frames, &poses, &spec, &config, &run);
+    assert!(elsewhere.anchor.is_none());
+}
+
+#[test]
+fn anchors_score_new_positions_and_die_of_sightings_from_too_far_across() {
+    let spec = small_spec();
+    // LAPD's field-of-view rule, off by default.
+    let config = BaselineConfig {
+        max_spread_m: Some(0.35),
+        ..BaselineConfig::default()
+    };
+    // A point 0.5 m in front of a sensor that moves along x, seen once per frame.
+    let point = [0.0, 0.0, 0.5];
+    let seen = |xs: &[f64]| -> (Vec<Candidate>, Vec<Pose>) {
+        let poses: Vec<Pose> = xs.iter().map(|&x| Pose::at([x, 0.0, 0.0])).collect();
+        let candidates = (0..xs.len())
+            .map(|k| Candidate {
+                frame: k,
+                pixel: [20.0, 15.0],
+                distance_m: 0.5,
+                position_m: point,
+                area: 4,
+            })
+            .collect();
+        (candidates, poses)
+    };
+    let score = |xs: &[f64], cancels: &[usize]| {
+        let (c, p) = seen(xs);
+        let (kept, turned): (Vec<_>, Vec<_>) =
+            c.into_iter().partition(|c| !cancels.contains(&c.frame));
+        let anchors = score_anchors(&kept, &turned, &p, &spec, &config);
+        assert_eq!(anchors.len(), 1, "{anchors:?}");
+        anchors[0].clone()
+    };
+    // Seven new positions 2 cm apart after the first: 1 + 7 x 5 = 36, over the cut of 30.
+    let moving: Vec<f64> = (0..8).map(|k| 0.02 * k as f64).collect();
+    let a = score(&moving, &[]);
+    assert!(
+        (a.score - 36.0).abs() < 1e-9 && a.sightings == 8 && !a.dead,
+        "{a:?}"
+    );
+    assert!(a.score > config.min_score);
+    // Held still (under 5 mm across): nothing learnt, the score stays at 1.
+    let still: Vec<f64> = (0..8).map(|k| 0.0005 * k as f64).collect();
+    let a = score(&still, &[]);
+    assert!((a.score - 1.0).abs() < 1e-9, "{a:?}");
+    // Moving towards the point is not across the line of sight: nothing learnt either.
+    let (c, _) = seen(&moving);
+    let towards: Vec<Pose> = moving
+        .iter()
+        .map(|&z| Pose::at([0.0, 0.0, z * 0.5]))
+        .collect();
+    let a = &score_anchors(&c, &[], &towards, &spec, &config)[0];
+    assert!((a.score - 1.0).abs() < 1e-9, "{a:?}");
+    // Seen from 40 to 55 cm away from the first position: four strikes kill it.
+    let wide = [0.0, 0.1, 0.2, 0.3, 0.40, 0.45, 0.50, 0.55];
+    let a = score(&wide, &[]);
+    assert_eq!(a.strikes, 4);
+    assert!(a.dead && (a.score - 1.0).abs() < 1e-9, "{a:?}");
+    // Three strikes leave it alive with what it had: 1 + 3 x 5.
+    let a = score(&wide[..7], &[]);
+    assert!(
+        a.strikes == 3 && !a.dead && (a.score - 16.0).abs() < 1e-9,
+        "{a:?}"
+    );
+    // Blobs the CNN's stand-in turned down add no score, but strike.
+    let a = score(&moving, &[2, 3, 4]);
+    assert!((a.score - 21.0).abs() < 1e-9 && a.sightings == 5, "{a:?}");
+    let a = score(&wide, &[4, 5, 6, 7]);
+    assert!(a.dead && a.strikes == 4, "{a:?}");
+    // Without the rule the wide sweep only scores: 1 + 7 x 5.
+    let (c, p) = seen(&wide);
+    let a = &score_anchors(&c, &[], &p, &spec, &BaselineConfig::default())[0];
+    assert!(
+        a.strikes == 0 && !a.dead && (a.score - 36.0).abs() < 1e-9,
+        "{a:?}"
+    );
+}
+
+#[test]
+fn bad_combined_filter_settings_are_refused_by_name() {
+    assert!(BaselineConfig::default().check().is_ok());
+    let refused = |config: BaselineConfig, field: &str| {
+        let e = config.check().expect_err(field).to_string();
+        assert!(e.contains(&format!("baseline.{field}")), "{e}");
+    };
+    refused(
+        BaselineConfig {
+            bright_fraction: 1.5,
+            ..BaselineConfig::default()
+        },
+        "bright_fraction",
+    );
+    refused(
+        BaselineConfig {
+            range_m: [1.5, 0.1],
+            ..BaselineConfig::default()
+        },
+        "range_m",
+    );
+    refused(
+        BaselineConfig {
+            max_spread_m: Some(0.0),
+            ..BaselineConfig::default()
+        },
+        "max_spread_m",
+    );
+    refused(
+        BaselineConfig {
+            min_score: f64::NAN,
+            ..BaselineConfig::default()
+        },
+        "min_score",
+    );
+    refused(
+        BaselineConfig {
+            max_area_px: 0,
+            ..BaselineConfig::default()
+        },
+        "max_area_px",
+    );
 }
 
 #[test]

@@ -6,7 +6,7 @@ use std::time::Instant;
 
 use anyhow::{Context, bail};
 use clap::{Args, ValueEnum};
-use nirf_detect::baseline::{BaselineConfig, combined_filter};
+use nirf_detect::baseline::{BaselineRun, combined_filter};
 use nirf_detect::detector::check_field_matches;
 use nirf_detect::report::run_report;
 use nirf_detect::screen::Screen;
@@ -97,6 +97,10 @@ pub fn load_detect_config(
     config
         .check_aim()
         .context("checking the detector's settings")?;
+    config
+        .baseline
+        .check()
+        .context("checking the detector's settings")?;
     Ok(config)
 }
 
@@ -117,24 +121,31 @@ pub fn read_scan(
     Ok((frames, poses))
 }
 
-/// LAPD's combined filter on a scan, as `nirf-detections/1`, and its trace.
+/// LAPD's combined filter on a scan, as `nirf-detections/1`, with the screen it was placed
+/// on and the filter's own run (every anchor, reported or not).
 pub fn baseline_detections(
     spec: &nirf_tof::SensorSpec,
     frames: &[PhaseFrame],
     poses: &[Pose],
     config: &DetectConfig,
-) -> anyhow::Result<(Detections, serde_json::Value)> {
+) -> anyhow::Result<(Detections, Screen, BaselineRun)> {
     let screen = Screen::find(spec, frames, poses, &config.screen).context("finding the screen")?;
-    let baseline = combined_filter(frames, poses, spec, &BaselineConfig::default());
+    let filter = &config.baseline;
+    let baseline = combined_filter(frames, poses, spec, filter);
     let eye = poses
         .iter()
         .map(Pose::position)
         .sum::<nalgebra::Vector3<f64>>()
         / poses.len().max(1) as f64;
+    // LAPD's valid region: the object the operator framed (the screen) and a margin.
+    let margin = [
+        filter.screen_margin_m / screen.width_m(),
+        filter.screen_margin_m / screen.height_m(),
+    ];
     let cameras = baseline
         .anchors
         .iter()
-        .map(|a| {
+        .filter_map(|a| {
             // LAPD reports a point in the room; on the screen it is where the line from the
             // mean sensor position through the anchor meets the screen's plane.
             let local = screen.slab.to_local(&a.position_m.into());
@@ -153,21 +164,22 @@ pub fn baseline_detections(
                 }
                 None => (a.position_m, screen.uv_of_local(&local)),
             };
-            DetectedCamera {
+            let in_region = (0..2).all(|i| (-margin[i]..=1.0 + margin[i]).contains(&uv[i]));
+            in_region.then(|| DetectedCamera {
                 position_m: position,
                 screen_uv: Some(uv),
                 cell: screen.grid.cell_of(uv).unwrap_or([0, 0]),
-                confidence: (a.score / a.in_view.max(1) as f64).clamp(0.0, 1.0),
+                // Half at the score cut, towards 1 as new positions keep seeing it.
+                confidence: (a.score / (a.score + filter.min_score)).clamp(0.0, 1.0),
                 votes: Votes {
                     time_slots: a.in_view as u32,
                     agreeing: a.sightings as u32,
                 },
-            }
+            })
         })
         .collect();
     let detections = screen.detections(cameras);
-    let trace = serde_json::json!({ "screen": screen, "baseline": baseline });
-    Ok((detections, trace))
+    Ok((detections, screen, baseline))
 }
 
 /// Draws the report of `run` into `path` (`nirf_detect::report::run_report`).
@@ -206,8 +218,14 @@ pub fn run(args: DetectArgs) -> anyhow::Result<()> {
         bail!("--report draws NIRF's stages: it needs --method nirf");
     }
     let (detections, trace) = match args.method {
-        Method::CombinedFilter => baseline_detections(&spec, &frames, &poses, &config)
-            .with_context(|| format!("running the combined filter on {}", bundle.location()))?,
+        Method::CombinedFilter => {
+            let (detections, screen, baseline) =
+                baseline_detections(&spec, &frames, &poses, &config).with_context(|| {
+                    format!("running the combined filter on {}", bundle.location())
+                })?;
+            let trace = serde_json::json!({ "screen": screen, "baseline": baseline });
+            (detections, trace)
+        }
         Method::Nirf => {
             let device = inference_device(&args.device)?;
             let fitted;

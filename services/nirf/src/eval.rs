@@ -7,10 +7,12 @@ use std::time::Instant;
 
 use anyhow::{Context, bail};
 use clap::{Args, ValueEnum};
+use nirf_detect::baseline::{BaselineConfig, BaselineRun, PointTrace, trace_point};
 use nirf_detect::chart::group_chart;
 use nirf_detect::evaluation::{
-    Condition, FIELD_STUDY_SEED_STRIDE, FineCellRecord, Group, Method, ScanOutcome, conditions,
-    contrast_margins, margins_markdown, summarise, table_markdown,
+    Condition, FIELD_STUDY_SEED_STRIDE, FineCellRecord, Group, Method, ScanOutcome,
+    baseline_losses, conditions, contrast_margins, losses_markdown, margins_markdown, summarise,
+    table_markdown,
 };
 use nirf_detect::score::score_scan;
 use nirf_detect::{DetectConfig, Stages, TrainedField, detect};
@@ -19,7 +21,7 @@ use nirf_field::checkpoint::CheckpointMeta;
 use nirf_field::device::inference_device;
 use nirf_field::fit::PoseSource;
 use nirf_tof::truth::{Detections, Truth};
-use nirf_tof::{Bundle, SimulationConfig, Simulator};
+use nirf_tof::{Bundle, PhaseFrame, Pose, SensorSpec, SimulationConfig, Simulator};
 use serde::{Deserialize, Serialize};
 
 use crate::detect::{baseline_detections, load_detect_config, read_scan};
@@ -228,10 +230,15 @@ struct StoredRecord {
     /// The fine stage's labelled cells (records from before they were kept have none).
     #[serde(default)]
     fine: Vec<FineCellRecord>,
+    /// The combined filter's trace of each true camera (records from before they were
+    /// kept, and NIRF's, have none).
+    #[serde(default)]
+    baseline_trace: Vec<PointTrace>,
 }
 
-/// A scan's outcome with its fine stage's labelled cells, as the table is made from them.
-type Scored = (ScanOutcome, Vec<FineCellRecord>);
+/// A scan's outcome with its fine stage's labelled cells and the combined filter's trace of
+/// each true camera, as the table is made from them.
+type Scored = (ScanOutcome, Vec<FineCellRecord>, Vec<PointTrace>);
 
 /// Reads the record at `path` if there is one, refusing one from a run with other settings.
 fn stored_record(path: &Path, run: &RunSettings) -> anyhow::Result<Option<Scored>> {
@@ -248,7 +255,7 @@ fn stored_record(path: &Path, run: &RunSettings) -> anyhow::Result<Option<Scored
             path.display()
         );
     }
-    Ok(Some((record.outcome, record.fine)))
+    Ok(Some((record.outcome, record.fine, record.baseline_trace)))
 }
 
 /// One scan's record, written as `scans/<row>-<seed>-<method>.json`.
@@ -260,6 +267,10 @@ struct ScanRecord<'a> {
     /// The fine stage's verdict on each suspicious cell, labelled with its distance to the
     /// nearest true camera (empty without the fine stage).
     fine: &'a [FineCellRecord],
+    /// Where the combined filter lost each true camera, in the truth's order (empty for
+    /// NIRF).
+    #[serde(skip_serializing_if = "<[PointTrace]>::is_empty")]
+    baseline_trace: &'a [PointTrace],
 }
 
 fn slug(text: &str) -> String {
@@ -351,6 +362,39 @@ fn cache_key(parts: &[&str]) -> String {
     nirf_tof::checksum::payload_checksum(joined.as_bytes())[..16].to_string()
 }
 
+/// What the combined filter ran on and found, kept to trace the true cameras through it once
+/// the truth may be read.
+struct BaselineEvidence {
+    frames: Vec<PhaseFrame>,
+    poses: Vec<Pose>,
+    spec: SensorSpec,
+    run: BaselineRun,
+}
+
+impl BaselineEvidence {
+    /// The filter's trace (with the settings it ran with) of each camera of `truth`.
+    fn trace(&self, truth: &Truth, config: &BaselineConfig) -> Vec<PointTrace> {
+        truth
+            .cameras
+            .iter()
+            .map(|c| {
+                trace_point(
+                    c.position_m,
+                    &self.frames,
+                    &self.poses,
+                    &self.spec,
+                    config,
+                    &self.run,
+                )
+            })
+            .collect()
+    }
+}
+
+/// What one method made of a scan: its detections, the fine stage's verdicts (unlabelled;
+/// NIRF's) and what the combined filter ran on (its own).
+type MethodRun = (Detections, Vec<FineCellRecord>, Option<BaselineEvidence>);
+
 /// Detects with `method` on the bundle at `dir`, with the fine stage's verdicts (unlabelled);
 /// the truth is not read here.
 fn run_method(
@@ -361,7 +405,7 @@ fn run_method(
     settings: &FitSettings,
     device: &burn::prelude::Device,
     field: Option<FieldSource<'_>>,
-) -> anyhow::Result<(Detections, Vec<FineCellRecord>)> {
+) -> anyhow::Result<MethodRun> {
     let spec = bundle.sensor().clone();
     let (frames, poses) = read_scan(
         bundle,
@@ -373,10 +417,16 @@ fn run_method(
         ..base.clone()
     };
     match method {
-        Method::CombinedFilter => Ok((
-            baseline_detections(&spec, &frames, &poses, &config)?.0,
-            Vec::new(),
-        )),
+        Method::CombinedFilter => {
+            let (detections, _, run) = baseline_detections(&spec, &frames, &poses, &config)?;
+            let evidence = BaselineEvidence {
+                frames,
+                poses,
+                spec,
+                run,
+            };
+            Ok((detections, Vec::new(), Some(evidence)))
+        }
         Method::Nirf => {
             // The fine stage (S2) is the one that needs a field.
             let fitted = match field.filter(|_| condition.stages.s2) {
@@ -392,7 +442,7 @@ fn run_method(
                 .transpose()?;
             let run = detect(&spec, &frames, &poses, trained.as_ref(), &config)?;
             let fine = run.verdicts.iter().map(FineCellRecord::new).collect();
-            Ok((run.detections, fine))
+            Ok((run.detections, fine, None))
         }
     }
 }
@@ -717,7 +767,7 @@ pub fn run(args: EvalArgs) -> anyhow::Result<()> {
             };
             // A scan the detector cannot handle (no screen found, say) raises nothing; the
             // suite records why and goes on.
-            let (detections, mut fine, error) = match run_method(
+            let (detections, mut fine, evidence, error) = match run_method(
                 method,
                 &detect_config,
                 row,
@@ -726,10 +776,10 @@ pub fn run(args: EvalArgs) -> anyhow::Result<()> {
                 &device,
                 field,
             ) {
-                Ok((d, fine)) => (d, fine, None),
+                Ok((d, fine, evidence)) => (d, fine, evidence, None),
                 Err(e) => {
                     tracing::warn!(scan = %name, method = method.name(), error = format!("{e:#}"), "detection failed");
-                    (no_detections(), Vec::new(), Some(format!("{e:#}")))
+                    (no_detections(), Vec::new(), None, Some(format!("{e:#}")))
                 }
             };
             let seconds = t0.elapsed().as_secs_f64();
@@ -739,6 +789,9 @@ pub fn run(args: EvalArgs) -> anyhow::Result<()> {
             for cell in &mut fine {
                 cell.label(&truth);
             }
+            let baseline_trace = evidence
+                .map(|e| e.trace(&truth, &detect_config.baseline))
+                .unwrap_or_default();
             let outcome = ScanOutcome {
                 group: row.group,
                 condition: row.name.clone(),
@@ -756,10 +809,11 @@ pub fn run(args: EvalArgs) -> anyhow::Result<()> {
                     run: &run_settings,
                     detections: &detections,
                     fine: &fine,
+                    baseline_trace: &baseline_trace,
                 },
             )?;
             let j = methods.iter().position(|&m| m == method).unwrap_or(0);
-            found[i][j] = Some((outcome, fine));
+            found[i][j] = Some((outcome, fine, baseline_trace));
             ran += 1;
             bar.inc(1);
         }
@@ -776,16 +830,18 @@ pub fn run(args: EvalArgs) -> anyhow::Result<()> {
     }
     let planned = plan.len() * methods.len();
     let scored: Vec<Scored> = found.into_iter().flatten().flatten().collect();
-    let outcomes: Vec<ScanOutcome> = scored.iter().map(|(o, _)| o.clone()).collect();
+    let outcomes: Vec<ScanOutcome> = scored.iter().map(|(o, _, _)| o.clone()).collect();
     let missing = planned - outcomes.len();
     bar.finish_and_clear();
     let summary = summarise(&outcomes);
     let mut table = table_markdown(&summary);
     // How much room the fine stage's threshold had, from every NIRF record in the table.
-    let fine_cells: Vec<_> = scored
+    let (nirf, filter): (Vec<_>, Vec<_>) = scored
         .into_iter()
-        .filter(|(o, _)| o.method == Method::Nirf)
-        .map(|(o, fine)| (o.group, o.condition, fine))
+        .partition(|(o, _, _)| o.method == Method::Nirf);
+    let fine_cells: Vec<_> = nirf
+        .into_iter()
+        .map(|(o, fine, _)| (o.group, o.condition, fine))
         .collect();
     if fine_cells.iter().any(|(_, _, cells)| !cells.is_empty()) {
         table.push('\n');
@@ -793,6 +849,15 @@ pub fn run(args: EvalArgs) -> anyhow::Result<()> {
             &contrast_margins(&fine_cells),
             detect_config.pattern.min_contrast,
         ));
+    }
+    // Where the combined filter lost the cameras, from every trace in its records.
+    let traces: Vec<_> = filter
+        .into_iter()
+        .map(|(o, _, traces)| (o.group, o.condition, traces))
+        .collect();
+    if traces.iter().any(|(_, _, t)| !t.is_empty()) {
+        table.push('\n');
+        table.push_str(&losses_markdown(&baseline_losses(&traces)));
     }
     let table_path = args.out.join("table.md");
     std::fs::write(
@@ -1070,7 +1135,7 @@ mod tests {
             seconds: 1.0,
             error: None,
         };
-        found[0][1] = Some((outcome, Vec::new()));
+        found[0][1] = Some((outcome, Vec::new(), Vec::new()));
         let to_run: Vec<(usize, Method)> = (0..plan.len())
             .flat_map(|i| methods.map(|m| (i, m)))
             .filter(|&(i, m)| !(i == 0 && m == Method::CombinedFilter))

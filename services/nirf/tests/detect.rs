@@ -805,4 +805,27 @@ fn field_study_cameras_alike_in_lens_and_view_are_scored_on_scans_of_their_own()
         table.contains("seeds from 1000 (field-study camera id: from seed + id x 1000000)"),
         "{table}"
     );
+    // Where the combined filter lost each camera: every frame that had it in view is
+    // accounted for, and from 2 m none is kept (LAPD looks no further than 150 cm).
+    assert!(
+        table.contains("Where the combined filter lost the true cameras")
+            && table.contains("| out of range |"),
+        "{table}"
+    );
+    for name in record_names(&out_dir) {
+        let record: serde_json::Value = serde_json::from_slice(
+            &std::fs::read(out_dir.join("scans").join(&name)).expect("record"),
+        )
+        .expect("JSON");
+        let traces = record["baseline_trace"].as_array().expect("traces");
+        assert_eq!(traces.len(), 1, "{name}: {record}");
+        let in_view = traces[0]["in_view"].as_u64().expect("in view");
+        let fates = traces[0]["fates"].as_object().expect("fates");
+        let total: u64 = fates.values().map(|v| v.as_u64().expect("count")).sum();
+        assert!(
+            in_view > 0 && total == in_view,
+            "{name}: {fates:?} of {in_view}"
+        );
+        assert_eq!(fates["kept"], 0, "{name}: {fates:?}");
+    }
 }
